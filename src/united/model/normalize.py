@@ -1,0 +1,139 @@
+"""Invertible per-task min-max maps between metric anchors and the diffusion space ~[-1, 1].
+
+Each coordinate uses u = 2 (x - lo) / (hi - lo) - 1, so [lo, hi] maps onto [-1, 1] (DiffusionDrive's
+``norm_odo``). Ranges are (x_min, x_max, y_min, y_max) in the ego frame (x forward, y left), metres.
+
+Agent anchors are SparseDrive's 11-d layout ``x, y, z, log w, log l, log h, sin yaw, cos yaw, vx, vy, vz``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+# index constants of the 11-d agent anchor (SparseDrive box3d.py order: w before l)
+X, Y, Z, LOG_W, LOG_L, LOG_H, SIN_YAW, COS_YAW, VX, VY, VZ = range(11)
+AGENT_DIM = 11
+MIN_SIZE = 1e-3  # metres; padded GT boxes have zero size and would give log(0) = -inf
+
+
+def encode_box(boxes7: Tensor, velocity2: Tensor) -> Tensor:
+    """(..., 7) ``x, y, z, l, w, h, yaw`` + (..., 2) ``vx, vy`` -> (..., 11) metric anchor (vz = 0)."""
+    if boxes7.shape[-1] != 7 or velocity2.shape[-1] != 2:
+        raise ValueError(f"encode_box expects boxes (..., 7) and velocity (..., 2), got {tuple(boxes7.shape)}, "
+                         f"{tuple(velocity2.shape)}")
+    if (boxes7[..., 3:6] < 0).any():
+        raise ValueError("encode_box: box sizes l, w, h must be non-negative")
+    log_wlh = boxes7[..., [4, 3, 5]].clamp(min=MIN_SIZE).log()
+    yaw = boxes7[..., 6:7]
+    vz = torch.zeros_like(velocity2[..., :1])
+    return torch.cat([boxes7[..., :3], log_wlh, yaw.sin(), yaw.cos(), velocity2, vz], dim=-1)
+
+
+def decode_box(box11: Tensor) -> tuple[Tensor, Tensor]:
+    """(..., 11) metric anchor -> (..., 7) ``x, y, z, l, w, h, yaw`` with yaw in [-pi, pi], and (..., 2) velocity."""
+    if box11.shape[-1] != AGENT_DIM:
+        raise ValueError(f"decode_box expects (..., {AGENT_DIM}) anchors, got {tuple(box11.shape)}")
+    wlh = box11[..., LOG_W:LOG_H + 1].exp()
+    yaw = torch.atan2(box11[..., SIN_YAW], box11[..., COS_YAW]).unsqueeze(-1)
+    boxes7 = torch.cat([box11[..., :3], wlh[..., [1, 0, 2]], yaw], dim=-1)
+    return boxes7, box11[..., VX:VY + 1]
+
+
+def _check_range(name: str, lo: float, hi: float) -> None:
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"AnchorNormalizer: {name} needs finite lo < hi, got ({lo}, {hi})")
+
+
+def _xy_bounds(name: str, rng: tuple[float, float, float, float]) -> tuple[list[float], list[float]]:
+    if len(rng) != 4:
+        raise ValueError(f"AnchorNormalizer: {name} must be (x_min, x_max, y_min, y_max), got {rng}")
+    _check_range(f"{name} x", rng[0], rng[1])
+    _check_range(f"{name} y", rng[2], rng[3])
+    return [rng[0], rng[2]], [rng[1], rng[3]]
+
+
+class AnchorNormalizer(nn.Module):
+    """Metric <-> diffusion-space maps for agent boxes, map polylines, plan waypoints and the ego path.
+
+    Defaults (the paper gives none): agents use the 100 m BEV square, z in [-5, 5] m, log sizes in
+    [log 0.1, log 20] m, |v| <= vel_max m/s, sin/cos unchanged; maps use SparseDrive's 60 x 30 m ROI; plans use
+    DiffusionDrive's NAVSIM train-split extremes; the 20 m path spans x in [-2, 22], y in [-20, 20].
+    """
+
+    TASKS = ("agent", "map", "plan", "path")
+
+    def __init__(
+        self,
+        bev_range: tuple[float, float, float, float] = (-50.0, 50.0, -50.0, 50.0),
+        z_range: tuple[float, float] = (-5.0, 5.0),
+        vel_max: float = 20.0,
+        map_range: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0),
+        plan_range: tuple[float, float, float, float] = (-1.2, 55.7, -20.0, 26.0),
+        path_range: tuple[float, float, float, float] = (-2.0, 22.0, -20.0, 20.0),
+        log_size_range: tuple[float, float] = (math.log(0.1), math.log(20.0)),
+    ):
+        super().__init__()
+        bev_lo, bev_hi = _xy_bounds("bev_range", bev_range)
+        _check_range("z_range", *z_range)
+        _check_range("log_size_range", *log_size_range)
+        _check_range("vel_max", -vel_max, vel_max)
+        agent_lo = bev_lo + [z_range[0]] + [log_size_range[0]] * 3 + [-1.0, -1.0] + [-vel_max] * 3
+        agent_hi = bev_hi + [z_range[1]] + [log_size_range[1]] * 3 + [1.0, 1.0] + [vel_max] * 3
+        self._register("agent", agent_lo, agent_hi)
+        self._register("map", *_xy_bounds("map_range", map_range))
+        self._register("plan", *_xy_bounds("plan_range", plan_range))
+        self._register("path", *_xy_bounds("path_range", path_range))
+
+    def _register(self, task: str, lo: list[float], hi: list[float]) -> None:
+        # persistent=False: the ranges come from the constructor (config), not from checkpoints
+        self.register_buffer(f"{task}_lo", torch.tensor(lo, dtype=torch.float64), persistent=False)
+        self.register_buffer(f"{task}_hi", torch.tensor(hi, dtype=torch.float64), persistent=False)
+
+    def _bounds(self, task: str, x: Tensor, op: str) -> tuple[Tensor, Tensor]:
+        if task not in self.TASKS:
+            raise ValueError(f"AnchorNormalizer.{op}: unknown task {task!r}; choose one of {self.TASKS}")
+        lo, hi = getattr(self, f"{task}_lo"), getattr(self, f"{task}_hi")
+        if x.shape[-1] != lo.shape[0]:
+            raise ValueError(f"AnchorNormalizer.{op}({task!r}): last dim must be {lo.shape[0]}, got {tuple(x.shape)}")
+        return lo.to(x.dtype), hi.to(x.dtype)  # constants kept in float64 so -1.2 stays exact for float64 inputs
+
+    def encode(self, x: Tensor, task: str) -> Tensor:
+        """Metric -> diffusion space for ``task`` (one of TASKS): [lo, hi] -> [-1, 1] per coordinate."""
+        lo, hi = self._bounds(task, x, "encode")
+        return 2.0 * (x - lo) / (hi - lo) - 1.0
+
+    def decode(self, u: Tensor, task: str) -> Tensor:
+        """Diffusion space -> metric for ``task``; the exact inverse of ``encode``."""
+        lo, hi = self._bounds(task, u, "decode")
+        return (u + 1.0) * (hi - lo) / 2.0 + lo
+
+    def encode_agent(self, box11: Tensor) -> Tensor:
+        """(..., 11) metric anchor -> (..., 11) diffusion space."""
+        return self.encode(box11, "agent")
+
+    def decode_agent(self, u: Tensor) -> Tensor:
+        return self.decode(u, "agent")
+
+    def encode_map(self, pts: Tensor) -> Tensor:
+        """(..., 20, 2) polyline points (metres) -> same shape in diffusion space."""
+        return self.encode(pts, "map")
+
+    def decode_map(self, u: Tensor) -> Tensor:
+        return self.decode(u, "map")
+
+    def encode_plan(self, pts: Tensor) -> Tensor:
+        """(..., K, 2) plan waypoints (metres) -> same shape in diffusion space."""
+        return self.encode(pts, "plan")
+
+    def decode_plan(self, u: Tensor) -> Tensor:
+        return self.decode(u, "plan")
+
+    def encode_path(self, pts: Tensor) -> Tensor:
+        """(..., 20, 2) ego path points (metres) -> same shape in diffusion space."""
+        return self.encode(pts, "path")
+
+    def decode_path(self, u: Tensor) -> Tensor:
+        return self.decode(u, "path")
