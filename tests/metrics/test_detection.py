@@ -1,0 +1,117 @@
+import numpy as np
+import pytest
+
+from nusc_fixture import build_samples, ego_frame_gt, write_nuscenes, write_results
+from united.data.schema import AGENT_CLASSES
+from united.metrics.detection import BoxSet, nuscenes_detection
+
+CAR, PED = AGENT_CLASSES.index("car"), AGENT_CLASSES.index("pedestrian")
+
+
+def _perfect(gts: list[BoxSet]) -> list[BoxSet]:
+    return [BoxSet(g.boxes, g.velocity, g.labels, scores=np.linspace(0.9, 0.5, len(g))) for g in gts]
+
+
+def _noisy(gts: list[BoxSet], seed: int = 0) -> list[BoxSet]:
+    """Jittered GT (some beyond 2 m), a few dropped, plus false positives; distinct random scores."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for g in gts:
+        keep = rng.random(len(g)) > 0.15
+        boxes = g.boxes[keep].copy()
+        boxes[:, :2] += rng.normal(0, 0.9, (len(boxes), 2))
+        boxes[:, 3:6] *= rng.uniform(0.8, 1.2, (len(boxes), 3))
+        boxes[:, 6] += rng.normal(0, 0.4, len(boxes))
+        vel = g.velocity[keep] + rng.normal(0, 0.5, (len(boxes), 2))
+        fp = np.column_stack([rng.uniform(-30, 30, (3, 2)), np.full(3, 0.8), np.tile([4.0, 1.8, 1.5], (3, 1)),
+                              rng.uniform(-3, 3, 3)])
+        labels = np.concatenate([g.labels[keep], rng.choice([CAR, PED, 1], 3)])
+        out.append(BoxSet(np.vstack([boxes, fp]), np.vstack([vel, rng.normal(0, 1, (3, 2))]), labels,
+                          scores=rng.random(len(labels))))
+    return out
+
+
+def test_equals_devkit_detection_eval(tmp_path):
+    from nuscenes import NuScenes
+    from nuscenes.eval.common.config import config_factory
+    from nuscenes.eval.detection.evaluate import DetectionEval
+
+    samples = build_samples(seed=0)
+    write_nuscenes(tmp_path, samples)
+    gts = ego_frame_gt(samples)
+    preds = _noisy(gts)
+    write_results(tmp_path / "results.json", samples, preds)
+    nusc = NuScenes("v1.0-mini", str(tmp_path), verbose=False)
+    official = DetectionEval(nusc, config_factory("detection_cvpr_2019"), str(tmp_path / "results.json"),
+                             "tiny_val", str(tmp_path / "out"), verbose=False).main(plot_examples=0,
+                                                                                      render_curves=False)
+    ours = nuscenes_detection(preds, gts)
+    assert 0.05 < ours["mAP"] < 0.95  # a non-trivial case
+    assert ours["mAP"] == pytest.approx(official["mean_ap"], abs=1e-6)
+    assert ours["NDS"] == pytest.approx(official["nd_score"], abs=1e-6)
+    for name in AGENT_CLASSES:
+        for th, ap in ours["ap"][name].items():
+            assert ap == pytest.approx(official["label_aps"][name][th], abs=1e-6), (name, th)
+    for m, err in ours["tp_errors"].items():
+        assert err == pytest.approx(official["tp_errors"][m], abs=1e-6, nan_ok=True), m
+
+
+def test_perfect_predictions_give_map_one_for_present_classes():
+    gts = [BoxSet([[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]], [[1, 0], [0, 1]], [CAR, PED])
+           for _ in range(3)]
+    res = nuscenes_detection(_perfect(gts), gts)
+    assert res["ap"]["car"] == pytest.approx({0.5: 1.0, 1.0: 1.0, 2.0: 1.0, 4.0: 1.0})
+    assert res["mAP"] == pytest.approx(0.2)  # 2 of 10 classes present, absent ones count 0
+    # TP scores: trans/scale 1-8/10, orient 1-7/9 (cone NaN), vel 1-6/8 (cone, barrier NaN), attr 0 (no attributes)
+    expected = (5 * 0.2 + 0.2 + 0.2 + 2 / 9 + 0.25 + 0.0) / 10
+    assert res["NDS"] == pytest.approx(expected)
+
+
+def test_box_shifted_by_1p5m_counts_at_2_and_4_m_only():
+    gt = [BoxSet([[10, 0, 0, 4, 2, 1.5, 0.0]], [[0, 0]], [CAR])]
+    pred = [BoxSet([[11.5, 0, 0, 4, 2, 1.5, 0.0]], [[0, 0]], [CAR], scores=[0.8])]
+    ap = nuscenes_detection(pred, gt)["ap"]["car"]
+    assert ap == pytest.approx({0.5: 0.0, 1.0: 0.0, 2.0: 1.0, 4.0: 1.0})
+    assert nuscenes_detection(pred, gt)["label_tp_errors"]["car"]["trans_err"] == pytest.approx(1.5)
+
+
+def test_class_range_drops_far_boxes():
+    gt = [BoxSet([[10, 0, 0, 4, 2, 1.5, 0.0], [45, 0, 0, 0.7, 0.7, 1.8, 0.0]], [[0, 0]] * 2, [CAR, PED])]
+    pred = [BoxSet([[10, 0, 0, 4, 2, 1.5, 0.0]], [[0, 0]], [CAR], scores=[0.8])]
+    res = nuscenes_detection(pred, gt)  # the pedestrian at 45 m is beyond its 40 m range: not a miss
+    assert res["ap"]["pedestrian"][2.0] == 0.0 and res["ap"]["car"][2.0] == pytest.approx(1.0)
+    assert res["label_tp_errors"]["pedestrian"]["trans_err"] == 1.0
+
+
+def test_bad_labels_are_rejected():
+    with pytest.raises(ValueError, match="labels"):
+        BoxSet([[0, 0, 0, 1, 1, 1, 0]], [[0, 0]], [10])
+
+
+def test_torchmetrics_wrapper_equals_functional_and_drops_duplicates():
+    import torch
+
+    from united.metrics.collection import DetectionMAP
+
+    torch.manual_seed(0)
+    gts = [BoxSet([[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]], [[1, 0], [0, 1]], [CAR, PED])
+           for _ in range(2)]
+    preds = _noisy(gts, seed=2)
+    pad = lambda arrs, w: torch.stack([torch.nn.functional.pad(torch.as_tensor(a, dtype=torch.float64),  # noqa: E731
+                                                               (0, 0, 0, 8 - len(a))) for a in arrs])
+    def batch(idx):
+        return {"sample_index": torch.tensor(idx), "gt_boxes": pad([gts[i].boxes for i in idx], 7),
+                "gt_velocity": pad([gts[i].velocity for i in idx], 2),
+                "gt_labels": pad([gts[i].labels[:, None] for i in idx], 1)[..., 0].long(),
+                "gt_agent_mask": torch.arange(8)[None] < torch.tensor([len(gts[i]) for i in idx])[:, None]}
+    def pred(idx):
+        return {"boxes": pad([preds[i].boxes for i in idx], 7), "velocity": pad([preds[i].velocity for i in idx], 2),
+                "labels": pad([preds[i].labels[:, None] for i in idx], 1)[..., 0].long(),
+                "scores": pad([preds[i].scores[:, None] for i in idx], 1)[..., 0],
+                "mask": torch.arange(8)[None] < torch.tensor([len(preds[i]) for i in idx])[:, None]}
+    metric = DetectionMAP()
+    metric.update(pred([0, 1]), batch([0, 1]))
+    metric.update(pred([1]), batch([1]))  # a padded duplicate of sample 1
+    expected = nuscenes_detection(preds, gts)
+    out = metric.compute()
+    assert float(out["mAP"]) == pytest.approx(expected["mAP"]) and float(out["NDS"]) == pytest.approx(expected["NDS"])
