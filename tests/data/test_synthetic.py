@@ -1,0 +1,200 @@
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon
+
+from united.data.geometry import box_polygon_xy, pose_matrix, project_points, relative_pose, transform_points
+from united.data.schema import SchemaError
+from united.data.synthetic import EgoControl, SyntheticSource, World, rig_cameras, simulate
+from united.data.synthetic.__main__ import main
+from united.data.synthetic.groundtruth import Ranges, SceneGroundTruth
+from united.data.synthetic.render import CLASS_COLOURS, SceneRenderer, clip_near
+from united.data.synthetic.show import show_frame
+from united.data.synthetic.storage import _write_npz, make_splits
+from united.data.synthetic.world import Snapshot
+
+TINY = ["--scenes", "3", "--frames", "4", "--image-size", "16", "32"]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("synth") / "a"
+    main(["--out", str(root), "--seed", "3", *TINY])
+    return root
+
+
+@pytest.fixture(scope="module")
+def scene():
+    world = World(5)
+    snaps = simulate(world, 14)
+    gt = SceneGroundTruth(world, snaps, "s", Ranges())
+    cams = rig_cameras("nuscenes6", (16, 32))
+    return world, snaps, [gt.frame(i, cams).validate() for i in range(len(snaps))]
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_front_camera_projection_of_point_and_box_keypoint():
+    cams = rig_cameras("navsim8", (96, 192))
+    cam_pos = cams.cam2ego[0, :3, 3]
+    ahead = np.array([[cam_pos[0] + 10.0, cam_pos[1], cam_pos[2]], [cam_pos[0] + 10.0, cam_pos[1] + 1.0, cam_pos[2]],
+                      [cam_pos[0] - 3.0, 0.0, cam_pos[2]]])
+    uv, valid = project_points(ahead, cams.ego2img)
+    f = cams.intrinsics[0, 0, 0]
+    np.testing.assert_allclose(uv[0, 0], [96.0, 48.0], atol=1e-3)  # principal point
+    np.testing.assert_allclose(uv[0, 1], [96.0 - f / 10.0, 48.0], atol=1e-3)  # +y (left) moves left in the image
+    assert valid[0].tolist() == [True, True, False]  # behind the front camera: dropped
+    top_centre = np.array([[cam_pos[0] + 20.0, cam_pos[1], cam_pos[2] + 2.0]])  # a box keypoint 2 m above the axis
+    uv, _ = project_points(top_centre, cams.ego2img)
+    np.testing.assert_allclose(uv[0, 0], [96.0, 48.0 - f * 2.0 / 20.0], atol=1e-3)
+
+
+def test_unknown_rig_is_rejected():
+    with pytest.raises(ValueError, match="unknown camera rig 'foo'"):
+        rig_cameras("foo", (16, 32))
+
+
+def test_cli_is_deterministic_per_seed(dataset, tmp_path):
+    main(["--out", str(tmp_path / "b"), "--seed", "3", *TINY])
+    main(["--out", str(tmp_path / "c"), "--seed", "4", *TINY])
+    same, other = _files(dataset), _files(tmp_path / "b")
+    assert same.keys() == other.keys() and same == other
+    assert _files(tmp_path / "c")["scenes/scene_00000/scene.npz"] != same["scenes/scene_00000/scene.npz"]
+    meta = json.loads((dataset / "meta.json").read_text())
+    assert meta["rig"] == "nuscenes6" and meta["frames"] == 4 and meta["image_size"] == [16, 32]
+
+
+def test_splits_are_disjoint_and_cover_all_scenes(dataset):
+    for n in (3, 10, 48):
+        splits = make_splits(n, 0)
+        names = [s for v in splits.values() for s in v]
+        assert len(names) == len(set(names)) == n and all(splits.values())
+    splits = json.loads((dataset / "splits.json").read_text())
+    assert sorted(s for v in splits.values() for s in v) == [f"scene_0000{i}" for i in range(3)]
+
+
+def test_agent_and_ego_futures_match_later_frames(scene):
+    _, _, frames = scene
+    checked = 0
+    for i, f in enumerate(frames):
+        for a, tid in enumerate(f.agents.track_ids):
+            for k in np.flatnonzero(f.agents.future_valid[a]):
+                later = frames[i + k + 1]
+                hit = np.flatnonzero(later.agents.track_ids == tid)
+                if len(hit):
+                    moved = transform_points(later.agents.boxes[hit, :2], relative_pose(later.ego.ego2global, f.ego.ego2global))
+                    np.testing.assert_allclose(f.agents.future[a, k], moved[0], atol=1e-3)
+                    checked += 1
+        for k in np.flatnonzero(f.ego_future.valid):
+            origin = transform_points(np.zeros((1, 2)), relative_pose(frames[i + k + 1].ego.ego2global, f.ego.ego2global))
+            np.testing.assert_allclose(f.ego_future.poses[k, :2], origin[0], atol=1e-3)
+    assert checked > 50
+    assert not frames[-1].ego_future.valid.any() and frames[0].ego_future.valid.all()
+
+
+def test_everything_is_cropped_to_its_range(scene):
+    _, _, frames = scene
+    r = Ranges()
+    for f in frames:
+        pts = np.concatenate(f.map.lines + f.map.centerlines)
+        assert (pts[:, 0] >= r.map[0] - 1e-3).all() and (pts[:, 0] <= r.map[1] + 1e-3).all()
+        assert (np.abs(pts[:, 1]) <= r.map[3] + 1e-3).all()
+        assert (np.abs(f.agents.boxes[:, :2]) <= r.agents[1]).all()
+        polys = np.concatenate([p for v in f.map.polygons.values() for p in v] + [f.map.route[:, :2]])
+        assert (np.abs(polys) <= r.planning[1] + 1e-3).all()
+    assert sum(len(f.map.polygons["drivable_area"]) for f in frames) > 0
+
+
+def test_expert_never_collides(scene):
+    _, snaps, _ = scene
+    for snap in snaps:
+        ego = Polygon(box_polygon_xy(_ego_box(snap)[None])[0])
+        for box in snap.boxes:
+            assert not ego.intersects(Polygon(box_polygon_xy(box[None])[0]))
+
+
+def _ego_box(snap: Snapshot) -> np.ndarray:
+    x, y, yaw = snap.ego_pose
+    return np.array([x + 1.461 * np.cos(yaw), y + 1.461 * np.sin(yaw), 0.9, 5.176, 2.297, 1.777, yaw])
+
+
+def test_external_ego_commands():
+    world = World(1)
+    start = world.ego_pose.copy()
+    straight = np.stack([np.arange(1, 9) * 5.0, np.zeros(8), np.zeros(8)], 1)  # 10 m/s straight ahead
+    world.step(straight)
+    moved = transform_points(world.ego_pose[None, :2], np.linalg.inv(pose_matrix(*start)))[0]
+    np.testing.assert_allclose(moved, [1.0, 0.0], atol=1e-6)
+    v = world.ego_v
+    world.step(EgoControl(acceleration=2.0, steering=0.0))
+    assert world.ego_v == pytest.approx(v, abs=1e-6)  # displacement uses the speed before the update
+    with pytest.raises(ValueError, match="ego_command"):
+        world.step(np.zeros((8, 2)))
+
+
+def _render(boxes: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    world = World(2)
+    cams = rig_cameras("nuscenes6", (48, 96))
+    snap = Snapshot(0.0, np.array([1e4, 1e4, 0.0]), np.zeros(2), np.zeros(2), 0.0, np.arange(len(boxes)),
+                    labels, boxes, np.zeros((len(boxes), 2)), np.zeros(0, np.int64))
+    return SceneRenderer(world.network, cams).render(snap)  # far from every road: plain sky and ground
+
+
+def test_renderer_depth_order_and_nothing_behind_camera():
+    near = np.array([1e4 + 12.0, 1e4, 1.0, 2.0, 2.0, 2.0, 0.0])
+    far = np.array([1e4 + 25.0, 1e4, 2.0, 4.0, 4.0, 4.0, 0.0])
+    for order in ([near, far], [far, near]):  # input order must not matter
+        img = _render(np.stack(order), np.array([0, 1]) if order[0] is near else np.array([1, 0]))[0]
+        centre = img[24, 48].astype(float)
+        car, truck = CLASS_COLOURS[0], CLASS_COLOURS[1]
+        assert np.argmax(centre) == np.argmax(car) and np.argmax(centre) != np.argmax(truck)
+    empty = _render(np.zeros((0, 7)), np.zeros(0, np.int64))
+    behind = _render(np.array([[1e4 - 6.0, 1e4, 1.0, 4.0, 2.0, 2.0, 0.0]]), np.array([0]))
+    assert (behind[0] == empty[0]).all()  # behind the front camera: nothing drawn in it
+    assert (behind[5] != empty[5]).any()  # ...but the back camera sees it
+
+
+def test_clip_near_keeps_only_front_part():
+    quad = np.array([[-1.0, 0, -2], [1.0, 0, -2], [1.0, 0, 4], [-1.0, 0, 4]])
+    out = clip_near(quad, 0.5)
+    assert (out[:, 2] >= 0.5 - 1e-9).all() and len(out) == 4
+    assert len(clip_near(quad - [0, 0, 10], 0.5)) == 0
+
+
+def test_source_loads_valid_frames_and_show_writes_png(dataset, tmp_path):
+    src = SyntheticSource(dataset)
+    scene = src.scenes("train")[0]
+    f = src.load_frame(scene, 1)
+    assert f.cameras.images.shape == (6, 16, 32, 3) and f.cameras.images.dtype == np.uint8
+    assert src.load_frame(scene, 1, with_images=False).cameras.images is None
+    out = show_frame(str(dataset), str(tmp_path / "frame.png"), scene, 1)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_error_messages(dataset, tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"nowhere.*python -m united.data.synthetic"):
+        SyntheticSource(tmp_path / "nowhere")
+    with pytest.raises(SchemaError, match="rig 'navsim8' expects 8"):
+        SyntheticSource(dataset, rig="navsim8")
+    root = tmp_path / "copy"
+    shutil.copytree(dataset, root)
+    scene = root / "scenes" / "scene_00000"
+    (scene / "images" / "001_CAM_BACK.jpg").write_bytes(b"not a jpeg")
+    with pytest.raises(SchemaError, match="001_CAM_BACK.jpg"):
+        SyntheticSource(root).load_frame("scene_00000", 1)
+    (scene / "images" / "002_CAM_FRONT.jpg").write_bytes(b"")
+    with pytest.raises(FileNotFoundError, match="002_CAM_FRONT.jpg"):
+        SyntheticSource(root)
+    src = SyntheticSource(root, skip_bad_frames=True)
+    assert src.skipped == 1 and src.num_frames("scene_00000") == 3
+    with np.load(scene / "scene.npz") as npz:
+        arrays = {k[:-4] if k.endswith(".npy") else k: npz[k] for k in npz.files}
+    arrays["000/ego2global"] = np.full((4, 4), np.nan)
+    _write_npz(scene / "scene.npz", arrays)
+    with pytest.raises(SchemaError, match="ego.ego2global.*NaN"):
+        src.load_frame("scene_00000", 0)
