@@ -1,0 +1,1 @@
+"""Evaluation metrics (detection, tracking, map, motion, planning); import the submodules directly."""

@@ -1,0 +1,8 @@
+"""NAVSIM PDM score (v1 PDMS) and extended PDM score (v2 EPDMS), reimplemented on the scene schema."""
+
+from .scenario import PDMScenario, Tracks
+from .scorer import PDMResult, PDMScorer, mean_scores, score_many
+
+# PDMSMetric (torch) lives in .metric so that scoring workers never import torch.
+
+__all__ = ["PDMScenario", "Tracks", "PDMResult", "PDMScorer", "mean_scores", "score_many"]

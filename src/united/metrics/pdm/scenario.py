@@ -1,0 +1,164 @@
+"""PDMScenario: what the PDM scorer needs about one scene (the navsim metric cache), in the current
+rear-axle frame, and how it is built from a ``united.data.schema.Clip``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from ...data.geometry import relative_pose, rotate_vectors, transform_boxes, transform_points, transform_yaw
+from ...data.schema import AGENT_CLASSES, Clip, Frame, SchemaError
+from .common import DT, HISTORY_S, STATE_DIM, STATIC_CLASSES, StateIndex as S, initial_state
+
+V1_STEPS = 51  # v1.1 observation covers 0..5 s (TTC looks 0.9 s past the 4 s horizon)
+# Choice (the schema has no lane <-> route ids): a lane polygon is on the route when the route
+# centerline runs through at least this fraction of its diameter (a crossing connector is cut only briefly).
+ROUTE_COVER_FRACTION = 0.5
+_STATIC_LABELS = np.array([c in STATIC_CLASSES for c in AGENT_CLASSES])
+
+
+@dataclass
+class Tracks:
+    """Ground-truth objects on the 0.1 s grid; NaN boxes where a track is absent."""
+
+    tokens: list[str]  # (M,)
+    boxes: np.ndarray  # (S, M, 5) x, y, yaw, length, width
+    speed: np.ndarray  # (S, M) m/s; 0 for static objects
+    is_agent: np.ndarray  # (M,) bool, nuPlan AGENT_TYPES
+
+    @classmethod
+    def empty(cls, steps: int = V1_STEPS) -> "Tracks":
+        return cls([], np.zeros((steps, 0, 5)), np.zeros((steps, 0)), np.zeros((0,), bool))
+
+
+@dataclass
+class PDMScenario:
+    token: str
+    ego: np.ndarray  # (11,) initial state at the origin (rear axle)
+    tracks: Tracks
+    polygons: dict[str, list[np.ndarray]]  # POLYGON_LAYERS -> [(K, 2)] in the current frame
+    route_lanes: list[np.ndarray]  # on-route lane / lane-connector polygons
+    centerline: np.ndarray  # (P, 2) route centerline
+    human_trajectory: np.ndarray  # (8, 3) logged future poses
+    human_history: np.ndarray = field(default_factory=lambda: np.zeros((0, STATE_DIM)))  # (H, 11) at 0.1 s
+    red_lights: list[np.ndarray] = field(default_factory=list)  # red on-route lane connectors
+    red_light_active: np.ndarray = field(default_factory=lambda: np.zeros((V1_STEPS, 0), bool))  # (S, R)
+    timestamp: float = 0.0
+    notes: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if len(self.centerline) < 2:
+            raise SchemaError(f"scene {self.token}: 'map.route' needs >= 2 points for the PDM centerline")
+        if self.human_trajectory.shape != (8, 3):
+            raise SchemaError(f"scene {self.token}: 'ego_future.poses' has shape {self.human_trajectory.shape}, "
+                              "expected (8, 3)")
+
+    @classmethod
+    def from_clip(cls, clip: Clip) -> "PDMScenario":
+        cur = clip.current
+        frames = [cur, *clip.future]
+        times = np.array([f.timestamp - cur.timestamp for f in frames])
+        if np.any(np.diff(times) <= 0):
+            raise SchemaError(f"scene {cur.token}: future frame timestamps are not increasing")
+        grid = np.arange(V1_STEPS) * DT
+        centerline = np.asarray(cur.map.route, np.float64).reshape(-1, 3)[:, :2]
+        if len(centerline) < 2:
+            raise SchemaError(f"scene {cur.token}: 'map.route' needs >= 2 points for the PDM centerline")
+        route_lanes = [p for layer in ("lane", "lane_connector") for p in cur.map.polygons.get(layer, [])
+                       if _on_route(p, centerline)]
+        red, active = _red_lights(frames, times, grid, centerline)
+        notes = ["no speed limits in the schema: PDM-Closed targets the 15 m/s fallback",
+                 "ego steering angle and yaw rate at t=0 are 0"]
+        if times[-1] < grid[-1] - 1e-6:
+            notes.append(f"tracks end at {times[-1]:.1f} s (navsim v1 caches 5 s)")
+        return cls(
+            token=cur.token, ego=initial_state(cur.ego.velocity, cur.ego.acceleration),
+            tracks=_interpolate_tracks(frames, times, grid),
+            polygons={k: [np.asarray(p, np.float64) for p in v] for k, v in cur.map.polygons.items()},
+            route_lanes=route_lanes, centerline=centerline,
+            human_trajectory=np.asarray(cur.ego_future.poses, np.float64),
+            human_history=_human_history(clip), red_lights=red, red_light_active=active,
+            timestamp=cur.timestamp, notes=tuple(notes))
+
+
+def _on_route(polygon: np.ndarray, centerline: np.ndarray) -> bool:
+    inside = shapely.intersection(shapely.LineString(centerline), shapely.Polygon(polygon)).length
+    extent = np.linalg.norm(polygon[:, None] - polygon[None], axis=-1).max()  # polygon diameter
+    return inside >= ROUTE_COVER_FRACTION * extent
+
+
+def _to_current(frame: Frame, cur: Frame) -> np.ndarray:
+    return relative_pose(frame.ego.ego2global, cur.ego.ego2global)
+
+
+def _interpolate_tracks(frames: list[Frame], times: np.ndarray, grid: np.ndarray) -> Tracks:
+    """Linear interpolation of the 2 Hz tracks to the grid (heading unwrapped). Official quirk kept:
+    a track seen once is inserted unchanged at every step; tracks are absent outside their interval."""
+    samples: dict[int, list] = {}
+    for t, f in zip(times, frames):
+        m = _to_current(f, frames[0])
+        boxes, vel = transform_boxes(f.agents.boxes, m), rotate_vectors(f.agents.velocities, m)
+        for i, tid in enumerate(f.agents.track_ids):
+            row = [t, boxes[i, 0], boxes[i, 1], boxes[i, 6], boxes[i, 3], boxes[i, 4], np.hypot(*vel[i])]
+            samples.setdefault(int(tid), []).append((row, int(f.agents.labels[i])))
+    if not samples:
+        return Tracks.empty(len(grid))
+    ids = sorted(samples)
+    boxes = np.full((len(grid), len(ids), 5), np.nan)
+    speed = np.zeros((len(grid), len(ids)))
+    is_agent = np.zeros(len(ids), bool)
+    for j, tid in enumerate(ids):
+        rows = np.array([r for r, _ in samples[tid]])  # (K, 7)
+        is_agent[j] = not _STATIC_LABELS[samples[tid][-1][1]]
+        if len(rows) == 1:
+            boxes[:, j], speed[:, j] = rows[0, 1:6], rows[0, 6]
+            continue
+        rows[:, 3] = np.unwrap(rows[:, 3])
+        seen = (grid >= rows[0, 0] - 1e-6) & (grid <= rows[-1, 0] + 1e-6)
+        for c in range(5):
+            boxes[seen, j, c] = np.interp(grid[seen], rows[:, 0], rows[:, c + 1])
+        speed[seen, j] = np.interp(grid[seen], rows[:, 0], rows[:, 6])
+    speed[:, ~is_agent] = 0.0  # static objects do not keep a velocity
+    return Tracks([str(i) for i in ids], boxes, speed, is_agent)
+
+
+def _red_lights(frames: list[Frame], times: np.ndarray, grid: np.ndarray, centerline: np.ndarray
+                ) -> tuple[list[np.ndarray], np.ndarray]:
+    """On-route red lane connectors of every 2 Hz frame, active from that frame until the next one."""
+    polys, owner = [], []
+    for k, f in enumerate(frames):
+        m = _to_current(f, frames[0])
+        for p in f.map.polygons.get("red_light", []):
+            p_cur = transform_points(np.asarray(p, np.float64), m)
+            if _on_route(p_cur, centerline):
+                polys.append(p_cur)
+                owner.append(k)
+    frame_of_step = np.clip(np.searchsorted(times, grid + 1e-6, side="right") - 1, 0, len(frames) - 1)
+    active = frame_of_step[:, None] == np.asarray(owner, np.int64)[None, :]  # (S, R)
+    return polys, active.reshape(len(grid), len(polys))
+
+
+def _human_history(clip: Clip) -> np.ndarray:
+    """(H, 11) logged ego states from -1.5 s at 0.1 s (``arange(start, end, 0.1)[:-1]`` as navsim)."""
+    if not clip.history:
+        return np.zeros((0, STATE_DIM))
+    cur = clip.current
+    knots = []
+    for f in [*clip.history, cur]:
+        m = _to_current(f, cur)
+        knots.append([f.timestamp - cur.timestamp, m[0, 3], m[1, 3], transform_yaw(0.0, m),
+                      *f.ego.velocity, *f.ego.acceleration])
+    knots = np.array(knots)
+    knots[:, 3] = np.unwrap(knots[:, 3])
+    t = np.arange(max(-HISTORY_S, knots[0, 0]), 0.0, DT)[:-1]
+    cols = [S.X, S.Y, S.HEADING, S.VELOCITY_X, S.VELOCITY_Y, S.ACCELERATION_X, S.ACCELERATION_Y]
+    out = np.zeros((len(t), STATE_DIM))
+    for c, col in enumerate(cols):
+        out[:, col] = np.interp(t, knots[:, 0], knots[:, c + 1])
+    if len(t) > 1:  # yaw rate / yaw acceleration are not logged: finite differences
+        out[:, S.ANGULAR_VELOCITY] = np.gradient(out[:, S.HEADING], DT)
+        out[:, S.ANGULAR_ACCELERATION] = np.gradient(out[:, S.ANGULAR_VELOCITY], DT)
+    return out
+
