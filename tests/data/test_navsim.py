@@ -1,0 +1,195 @@
+"""NAVSIM loader on a fixture log written in the OpenScene format (pickle + JPEGs + nuPlan GeoPackage)."""
+
+import logging
+import pickle
+
+import numpy as np
+import pytest
+
+from tests.fixtures import navsim_fixture as fx
+from united.data.clips import ClipDataset
+from united.data.geometry import project_points
+from united.data.navsim import NUM_FUTURE, NUM_HISTORY, NavsimSource, write_navsim_submission
+from united.data.nuplan_map import parse_gpkg_geometry, read_layer
+from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Command
+from united.data.sources import DataError, load_pickle, stable_track_id
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    return fx.write_navsim(tmp_path_factory.mktemp("navsim"))
+
+
+@pytest.fixture(scope="module")
+def source(data):
+    return NavsimSource(str(data["root"]), split_logs={"train": "mini"}, maps_root=str(data["maps"]))
+
+
+@pytest.fixture(scope="module")
+def scenes(source):
+    return source.scenes("train")
+
+
+def official_tokens(frames):
+    """NAVSIM filter_scenes, written independently: windows of 14 at interval 1, route at frame 3."""
+    out = []
+    for s in range(0, len(frames), 1):
+        window = frames[s:s + 14]
+        if len(window) == 14 and window[3]["roadblock_ids"]:
+            out.append(window[3]["token"])
+    return out
+
+
+def test_windows_follow_the_official_rule(source, scenes, data):
+    clips = ClipDataset(source, "train", n_hist=3, n_future=8, with_images=False)  # what training evaluates
+    evaluated = [clips[i]["token"] for i in range(len(clips))]
+    assert evaluated == official_tokens(data["frames"])
+    assert all(clips[i]["scene_start"] for i in range(len(clips)))  # memory resets per NAVSIM scene
+    assert f"{fx.NO_ROUTE_FRAME:016x}" not in evaluated  # no-route window dropped
+    assert len(scenes) == 20 - 14 + 1 - 1
+    first = [source.load_frame(scenes[0], i, with_images=False).token for i in range(NUM_HISTORY + NUM_FUTURE)]
+    assert first == [f"{i:016x}" for i in range(14)]
+
+
+def test_official_token_list_file_filters(data, tmp_path):
+    (tmp_path / "navtest.yaml").write_text("tokens:\n  - '0000000000000004'\n  - 'ffffffffffffffff'\n")
+    src = NavsimSource(str(data["root"]), split_logs={"test": "mini"}, split_tokens={"test": tmp_path / "navtest.yaml"})
+    assert src.scenes("test") == [f"{fx.LOG}@0000000000000004"]
+
+
+def test_pose_future_path_speed_and_end_of_log(source, scenes):
+    f = source.load_frame(scenes[0], 3, with_images=False)
+    np.testing.assert_allclose(f.ego.ego2global, fx.ego2global(3), atol=1e-6)
+    expected = np.stack([fx.STEP_M * np.arange(1, 9), np.zeros(8), np.zeros(8)], 1)
+    np.testing.assert_allclose(f.ego_future.poses, expected, atol=1e-5)
+    np.testing.assert_allclose(f.ego_future.path[:, 0], np.arange(1, 21), atol=1e-5)
+    np.testing.assert_allclose(f.ego_future.speed, 5.0, atol=1e-5)
+    assert f.ego.command == Command.STRAIGHT and f.timestamp == pytest.approx(1_620_857_000 + 1.5)
+    np.testing.assert_allclose(f.ego.velocity, [5.0, 0.0])
+    np.testing.assert_allclose(f.ego.acceleration, [0.1, -0.2])
+    last = source.load_frame(scenes[-1], 13, with_images=False)  # log frame 18 of 20: one pose left
+    assert last.ego_future.valid.tolist() == [True] + [False] * 7
+    assert last.ego_future.path_valid.tolist() == [True, True] + [False] * 18  # 2.5 m driven
+    assert not last.ego_future.poses[1:].any()
+
+
+def test_cameras_extrinsics_intrinsics_and_order(source, scenes):
+    f = source.load_frame(scenes[0], 3)
+    assert f.cameras.names == fx.CAMERAS and f.cameras.image_size == fx.IMAGE_HW
+    np.testing.assert_array_equal(f.cameras.images[:, 10, 10, 0], [20 + 25 * c for c in range(8)])
+    # a point 10 m straight ahead of CAM_F0 projects to its principal point; CAM_B0 sees it behind
+    uv, valid = project_points(np.array([[11.5, 0.0, 1.6]]), f.cameras.ego2img)
+    np.testing.assert_allclose(uv[0, 0], fx.K[:2, 2], atol=1e-3)
+    assert valid[0, 0] and not valid[7, 0]
+    lean = source.load_frame(scenes[0], 3, with_images=False)
+    assert lean.cameras.images is None and lean.cameras.image_size == fx.IMAGE_HW
+
+
+def test_agents_classes_tracks_and_futures(source, scenes):
+    f = source.load_frame(scenes[0], 3, with_images=False)
+    assert [AGENT_CLASSES[i] for i in f.agents.labels] == ["car", "pedestrian", "barrier"]
+    assert f.agents.track_ids[0] == stable_track_id("trk_car")
+    prev = source.load_frame(scenes[0], 2, with_images=False)
+    np.testing.assert_array_equal(prev.agents.track_ids, f.agents.track_ids)
+    car = fx.STATIC_CAR_ROAD - [fx.STEP_M * 3, 0]
+    np.testing.assert_allclose(f.agents.boxes[0, :2], car)
+    np.testing.assert_allclose(f.agents.future[0], np.tile(car, (12, 1)), atol=1e-5)  # parked: stays put
+    walk = np.stack([8.0 + fx.STEP_M * np.arange(1, 13), np.full(12, -4.0)], 1)
+    np.testing.assert_allclose(f.agents.future[1], walk, atol=1e-5)  # moves with the ego
+    assert f.agents.future_valid.all()
+    np.testing.assert_allclose(f.agents.velocities[1], [5.0, 0.0])
+    end = source.load_frame(scenes[-1], 13, with_images=False)
+    assert end.agents.future_valid[0].tolist() == [True] + [False] * 11
+
+
+def test_map_from_geopackage(source, scenes):
+    m = source.load_frame(scenes[0], 3, with_images=False).map  # ego at road x = 7.5
+    assert m.available
+    kinds = {MAP_CLASSES[k] for k in m.line_labels}
+    assert kinds == set(MAP_CLASSES)
+    divider = [l for l, k in zip(m.lines, m.line_labels) if MAP_CLASSES[k] == "lane_divider"]
+    assert len(divider) == 1 and np.allclose(divider[0][:, 1], 1.75, atol=1e-4)
+    np.testing.assert_allclose(sorted(divider[0][:, 0]), [-30, 30], atol=1e-4)  # clipped to the BEV range
+    crossing = [l for l, k in zip(m.lines, m.line_labels) if MAP_CLASSES[k] == "ped_crossing"][0]
+    np.testing.assert_allclose([crossing[:, 0].min(), crossing[:, 0].max()], [12.5, 16.5], atol=1e-4)
+    assert sorted(m.route_lane_ids) == [1, 2, 3, 4, 100, 101]
+    np.testing.assert_allclose(m.route[:, 1:], 0.0, atol=1e-4)  # lane 1 -> connector 100 -> lane 3, heading 0
+    assert m.route[:, 0].max() == pytest.approx(150 - 7.5, abs=1e-3)
+    red = m.polygons["red_light"]
+    assert len(red) == 1 and np.allclose([red[0][:, 0].min(), red[0][:, 1].max()], [52.5, 1.75], atol=1e-4)
+    assert m.successors[1] == [100] and m.successors[100] == [3]
+
+
+def test_without_maps_the_map_task_is_disabled(data, caplog, monkeypatch):
+    monkeypatch.delenv("NUPLAN_MAPS_ROOT", raising=False)
+    src = NavsimSource(str(data["root"]), split_logs={"train": "mini"})
+    with caplog.at_level(logging.WARNING):
+        f = src.load_frame(src.scenes("train")[0], 3, with_images=False)
+    assert not f.map.available and not f.map.lines
+    assert "map task disabled" in caplog.text and "red_light" in caplog.text
+
+
+def test_gpkg_header_is_parsed(data):
+    rows = read_layer(next(data["maps"].rglob("map.gpkg")), "crosswalks")
+    assert rows[0]["geometry"].geom_type == "Polygon" and rows[0]["geometry"].area == pytest.approx(28.0)
+    with pytest.raises(DataError, match="magic"):
+        parse_gpkg_geometry(b"XX" + b"\0" * 30, "test")
+
+
+def rewrite(data, tmp_path, edit):
+    """Copy the fixture log with one frame edited, sharing its sensor blobs."""
+    frames = pickle.loads(data["log"].read_bytes())
+    edit(frames)
+    (tmp_path / "navsim_logs" / "mini").mkdir(parents=True)
+    (tmp_path / "navsim_logs" / "mini" / f"{fx.LOG}.pkl").write_bytes(pickle.dumps(frames))
+    (tmp_path / "sensor_blobs").symlink_to(data["root"] / "sensor_blobs")
+    return tmp_path
+
+
+def test_unknown_class_names_file_frame_and_name(data, tmp_path):
+    root = rewrite(data, tmp_path, lambda fr: fr[5]["anns"].__setitem__("gt_names", np.array(["vehicle", "ufo", "x"])))
+    with pytest.raises(DataError, match=r"\.pkl frame 5.*gt_names.*'ufo'"):
+        NavsimSource(str(root), split_logs={"train": "mini"}).scenes("train")
+
+
+def test_missing_camera_and_key_raise_or_are_counted(data, tmp_path):
+    def edit(fr):
+        fr[2]["cams"]["CAM_L1"]["data_path"] = "nowhere.jpg"
+        del fr[18]["ego_dynamic_state"]
+    root = rewrite(data, tmp_path, edit)
+    with pytest.raises(DataError, match=r"frame 2.*cams\.CAM_L1\.data_path"):
+        NavsimSource(str(root), split_logs={"train": "mini"}).scenes("train")
+    src = NavsimSource(str(root), split_logs={"train": "mini"}, skip_bad_frames=True)
+    tokens = [s.split("@")[1] for s in src.scenes("train")]
+    assert src.skips.count == 2 and tokens == [f"{i:016x}" for i in (6, 7)]
+
+
+def test_truncated_and_malicious_pickles_are_refused(tmp_path):
+    good = pickle.dumps([{"a": np.arange(3)}])
+    (tmp_path / "cut.pkl").write_bytes(good[: len(good) // 2])
+    with pytest.raises(DataError, match="cut.pkl"):
+        load_pickle(tmp_path / "cut.pkl")
+
+    class Evil:
+        def __reduce__(self):
+            import os
+            return os.system, ("echo pwned",)
+    (tmp_path / "evil.pkl").write_bytes(pickle.dumps([Evil()]))
+    with pytest.raises(DataError, match="not allowed"):
+        load_pickle(tmp_path / "evil.pkl")
+    np.testing.assert_array_equal(load_pickle_bytes(tmp_path, good)[0]["a"], np.arange(3))
+
+
+def load_pickle_bytes(tmp_path, blob):
+    (tmp_path / "ok.pkl").write_bytes(blob)
+    return load_pickle(tmp_path / "ok.pkl")
+
+
+def test_submission_file(tmp_path):
+    traj = np.arange(24, dtype=np.float32).reshape(8, 3)
+    write_navsim_submission(tmp_path / "sub.pkl", {"tok": traj}, team_name="t")
+    sub = pickle.loads((tmp_path / "sub.pkl").read_bytes())
+    assert sub["team_name"] == "t" and set(sub) >= {"authors", "email", "institution", "country / region"}
+    np.testing.assert_array_equal(sub["predictions"][0]["tok"]["poses"], traj)
+    with pytest.raises(ValueError, match="tok"):
+        write_navsim_submission(tmp_path / "bad.pkl", {"tok": traj[:6]})
