@@ -1,0 +1,1 @@
+"""Test helpers shared by the test files (fixtures that are not pytest conftest fixtures)."""
