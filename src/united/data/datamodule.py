@@ -53,19 +53,25 @@ class ClipDataModule(LightningDataModule):
                  perception_range: tuple[float, float, float, float] = (-50.0, 50.0, -50.0, 50.0),
                  max_agents: int = 64, max_map: int = 64, augment: bool = False, seed: int = 0,
                  persistent_workers: bool = False, skip_bad_frames: bool | None = None,
-                 splits: dict[str, str] | None = None):
+                 splits: dict[str, str] | None = None, prepare: Callable[[], object] | None = None):
         super().__init__()
-        self.save_hyperparameters(ignore=["source"], logger=False)
+        self.save_hyperparameters(ignore=["source", "prepare"], logger=False)
         if skip_bad_frames is not None and hasattr(source, "load_frame"):
             raise ValueError("skip_bad_frames is given but source is already built: pass skip_bad_frames to the "
                              "source's constructor, or give ClipDataModule a source factory")
         self._source_arg = source
+        self._prepare = prepare
         self.source: FrameSource | None = None
         self.splits = {"train": "train", "val": "val", "test": "test", **(splits or {})}
         self.datasets: dict[str, ClipDataset] = {}
         self.batch_size_per_device = batch_size
 
     # ---------------------------------------------------------------- setup
+    def prepare_data(self) -> None:
+        """Runs once (rank zero): ``prepare`` creates the data if it is absent, e.g. generating the synthetic world."""
+        if self._prepare is not None:
+            self._prepare()
+
     def _world(self) -> tuple[int, int]:
         """(world_size, global_rank) of the attached trainer; (1, 0) without one."""
         trainer = self.trainer

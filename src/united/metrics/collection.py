@@ -12,7 +12,10 @@ from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
 from united.metrics.detection import BoxSet, nuscenes_detection
+from united.metrics.map_ap import chamfer_map_ap
+from united.metrics.motion import motion_metrics
 from united.metrics.planning import STEPS, planning_errors, summarise
+from united.metrics.tracking import CenterPointTracker, TrackFrame, nuscenes_tracking
 
 
 def _rank() -> int:
@@ -98,3 +101,147 @@ class OpenLoopPlanning(Metric):
         # summarise takes per-sample rows; one row of per-step means gives the same per-step averages
         out = summarise((self.l2_sum / n).cpu().numpy()[None], (self.collision_sum / n).cpu().numpy()[None])
         return {k: torch.tensor(v) for k, v in out.items()}
+
+
+class SampleListMetric(Metric):
+    """Keeps one numpy record per sample token; at ``compute`` the records of every rank are gathered
+    (``all_gather_object``), de-duplicated by token and handed to ``evaluate``. For metrics whose official
+    definition needs the whole split at once (AP curves, track interpolation)."""
+
+    full_state_update = False
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.records: dict[str, dict] = {}
+
+    def add(self, token: str, record: dict) -> None:
+        self.records.setdefault(token, record)
+
+    def update(self, *args, **kwargs) -> None:  # subclasses add records in their own update
+        raise NotImplementedError
+
+    def _gathered(self) -> list[dict]:
+        records = dict(self.records)
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            parts = [None] * torch.distributed.get_world_size()
+            torch.distributed.all_gather_object(parts, self.records)
+            for part in parts:
+                for token, record in part.items():
+                    records.setdefault(token, record)
+        return [records[t] for t in sorted(records)]
+
+    def compute(self) -> dict:
+        records = self._gathered()
+        return self.evaluate(records) if records else {}
+
+    def evaluate(self, records: list[dict]) -> dict:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        super().reset()
+        self.records = {}
+
+
+def _np(x) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+class MapAP(SampleListMetric):
+    """MapTR Chamfer mAP (0.5 / 1.0 / 1.5 m) over the map classes."""
+
+    def update(self, pred: dict, batch: dict) -> None:
+        """``pred``: ``points`` (B,N,P,2), ``scores`` (B,N), ``labels`` (B,N); GT from the batch contract."""
+        for b, token in enumerate(batch["token"]):
+            gt = _np(batch["gt_map_mask"][b]).astype(bool)
+            self.add(token, {"pred": {"lines": _np(pred["points"][b]), "scores": _np(pred["scores"][b]),
+                                      "labels": _np(pred["labels"][b])},
+                             "gt": {"lines": _np(batch["gt_map_points"][b])[gt], "labels": _np(batch["gt_map_labels"][b])[gt]}})
+
+    def evaluate(self, records: list[dict]) -> dict:
+        res = chamfer_map_ap([r["pred"] for r in records], [r["gt"] for r in records])
+        out = {"mAP": res["mAP"]}
+        for name, per_th in res["ap"].items():
+            if per_th is not None:
+                out[f"AP_{name}"] = float(np.mean(list(per_th.values())))
+        return out
+
+
+class MotionMetric(SampleListMetric):
+    """minADE / minFDE / MR / EPA (UniAD protocol) for cars and pedestrians; detections with a score below
+    ``score_threshold`` are left out first (the protocol evaluates confident detections)."""
+
+    def __init__(self, score_threshold: float = 0.3, **kwargs):
+        super().__init__(**kwargs)
+        self.score_threshold = score_threshold
+
+    def update(self, det: dict, motion: dict, batch: dict) -> None:
+        for b, token in enumerate(batch["token"]):
+            keep = _np(det["scores"][b]) >= self.score_threshold
+            gt = _np(batch["gt_agent_mask"][b]).astype(bool)
+            self.add(token, {
+                "pred_boxes": _np(det["boxes"][b])[keep], "pred_scores": _np(det["scores"][b])[keep],
+                "pred_labels": _np(det["labels"][b])[keep], "pred_trajs": _np(motion["trajs"][b])[keep],
+                "gt_boxes": _np(batch["gt_boxes"][b])[gt], "gt_labels": _np(batch["gt_labels"][b])[gt],
+                "gt_future": _np(batch["gt_agent_future"][b])[gt],
+                "gt_future_mask": _np(batch["gt_agent_future_mask"][b])[gt]})
+
+    def evaluate(self, records: list[dict]) -> dict:
+        res = motion_metrics(records)
+        return {f"{group}_{k}": v for group, values in res.items() for k, v in values.items()}
+
+
+class TrackingAMOTA(SampleListMetric):
+    """nuScenes AMOTA / AMOTP of the CenterPoint tracker run over the streamed detections (frames must arrive
+    in scene order, as the streaming DataModule delivers them)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.tracker = CenterPointTracker()
+        self.scene: str | None = None
+
+    def update(self, det: dict, batch: dict) -> None:
+        for b, token in enumerate(batch["token"]):
+            if batch["scene"][b] != self.scene:
+                self.tracker.reset()
+                self.scene = batch["scene"][b]
+            ego2global, timestamp = _np(batch["ego2global"][b, -1]), float(_np(batch["timestamp"][b, -1]))
+            pred = self.tracker.update(BoxSet(_np(det["boxes"][b]), _np(det["velocity"][b]), _np(det["labels"][b]),
+                                              _np(det["scores"][b])), ego2global, timestamp)
+            gt = _np(batch["gt_agent_mask"][b]).astype(bool)
+            gt_set = BoxSet(_np(batch["gt_boxes"][b])[gt], _np(batch["gt_velocity"][b])[gt],
+                            _np(batch["gt_labels"][b])[gt], None, _np(batch["gt_track_ids"][b])[gt])
+            self.add(token, {"frame": TrackFrame(batch["scene"][b], timestamp, ego2global, pred, gt_set)})
+
+    def evaluate(self, records: list[dict]) -> dict:
+        res = nuscenes_tracking([r["frame"] for r in records])
+        return {"AMOTA": res["AMOTA"], "AMOTP": res["AMOTP"]}
+
+    def reset(self) -> None:
+        super().reset()
+        self.tracker.reset()
+        self.scene = None
+
+
+class PathSpeedErrors(Metric):
+    """Bench2Drive decoupled planner, open loop: mean L2 of the distance-sampled path and mean absolute speed
+    error of the profile, over valid GT points."""
+
+    full_state_update = False
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        for name in ("path_sum", "path_count", "speed_sum", "speed_count"):
+            self.add_state(name, default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+
+    def update(self, path: torch.Tensor, speed: torch.Tensor, batch: dict) -> None:
+        path_mask, speed_mask = batch["gt_path_mask"].bool(), batch["gt_speed_mask"].bool()
+        path_err = (path[..., :2] - batch["gt_path"]).norm(dim=-1)
+        speed_err = (speed - batch["gt_speed"]).abs()
+        self.path_sum += path_err[path_mask].double().sum()
+        self.path_count += path_mask.sum()
+        self.speed_sum += speed_err[speed_mask].double().sum()
+        self.speed_count += speed_mask.sum()
+
+    def compute(self) -> dict:
+        return {"path_l2": self.path_sum / self.path_count.clamp(min=1),
+                "speed_mae": self.speed_sum / self.speed_count.clamp(min=1)}

@@ -1,0 +1,8 @@
+# Bench2Drive anchors: agents, map, and the two planning groups (path every 1 m over 20 m, 6 x 0.5 s trajectory)
+name: bench2drive
+counts: {agent: 900, map: 100, plan: 24, path: 12, traj6: 12}
+files:
+  agent: ${paths.data_dir}/anchors/${anchors.name}/agent.npy
+  map: ${paths.data_dir}/anchors/${anchors.name}/map.npy
+  path: ${paths.data_dir}/anchors/${anchors.name}/path.npy
+  traj: ${paths.data_dir}/anchors/${anchors.name}/traj6.npy

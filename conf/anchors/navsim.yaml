@@ -1,0 +1,7 @@
+# k-means anchors of navsim at the paper's counts (python -m united.anchors data=navsim anchors=navsim)
+name: navsim
+counts: {agent: 900, map: 100, plan: 24, path: 12, traj6: 12}
+files:
+  agent: ${paths.data_dir}/anchors/${anchors.name}/agent.npy
+  map: ${paths.data_dir}/anchors/${anchors.name}/map.npy
+  plan: ${paths.data_dir}/anchors/${anchors.name}/plan.npy

@@ -1,0 +1,5 @@
+defaults:
+  - model_checkpoint
+  - lr_monitor
+  - progress_bar
+  - _self_

@@ -1,0 +1,29 @@
+# The synthetic multi-view driving world (generated on first use into data/synthetic/<rig>_<size>_s<seed>).
+_target_: united.data.datamodule.ClipDataModule
+prepare:
+  _target_: united.data.synthetic.ensure_synthetic
+  _partial_: true
+  root: ${data.source.root}
+  scenes: 48
+  seed: 0
+  rig: nuscenes6
+  frames: 20
+  image_size: ${data.image_hw}
+  workers: 2
+source:
+  _target_: united.data.synthetic.SyntheticSource
+  _partial_: true
+  root: ${paths.data_dir}/synthetic/${data.prepare.rig}_${data.image_hw.0}x${data.image_hw.1}_n${data.prepare.scenes}_s${data.prepare.seed}
+batch_size: 4
+num_workers: 2
+pin_memory: false
+n_hist: 3
+n_future: 8
+image_hw: [96, 192]
+# map GT range (x_min, x_max, y_min, y_max) in the ego frame, metres: 60 x 30 m as MapTR's roi
+bev_range: [-30.0, 30.0, -15.0, 15.0]
+perception_range: [-50.0, 50.0, -50.0, 50.0]
+max_agents: 64
+max_map: 64
+augment: false
+seed: ${seed}

@@ -1,0 +1,4 @@
+# Memory bank mode (Table 5): off = no temporal cross-attention, raw = memory queue without TTM, ttm = full TTM.
+mode: ttm
+# frames kept in the queue (n in Eq. 2)
+queue_len: 3

@@ -1,0 +1,11 @@
+# @package _global_
+# Table 5 ID 0: unified regression, no memory.
+paradigm:
+  name: t5_id0
+  layout: unified
+  perception: regression
+  planning: regression
+memory:
+  mode: "off"
+ars:
+  enabled: false

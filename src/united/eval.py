@@ -1,0 +1,60 @@
+"""Evaluate a checkpoint or a baseline planner: ``python -m united.eval +experiment=... ckpt_path=PATH``
+or ``python -m united.eval agent=constant_velocity``. Writes ``metrics.json`` into the run directory."""
+
+from __future__ import annotations
+
+import logging
+
+import hydra
+import lightning as L
+from omegaconf import DictConfig
+
+from united.runtime import build_datamodule, build_system, build_trainer, finish_run
+from united.utils.checkpoint import check_compatible, load_weights, read_checkpoint
+from united.utils.records import format_table, to_float_dict, write_metrics
+
+log = logging.getLogger(__name__)
+
+
+def evaluate(cfg: DictConfig) -> dict[str, float]:
+    L.seed_everything(cfg.seed, workers=True)
+    stage = "validate" if cfg.split == "val" else "test"
+    datamodule = build_datamodule(cfg, stage=stage)
+    if cfg.get("agent"):
+        from united.evaluation import evaluate_planner
+
+        metrics = {f"{cfg.split}/{k}": v for k, v in
+                   evaluate_planner(cfg.agent, datamodule, split=cfg.split, cfg=cfg).items()}
+        name = cfg.agent
+    else:
+        if not cfg.get("ckpt_path"):
+            raise ValueError("united.eval needs ckpt_path=PATH (a checkpoint) or agent=expert|constant_velocity|stationary")
+        checkpoint = read_checkpoint(cfg.ckpt_path)
+        check_compatible(checkpoint.get("united_config") or {}, cfg, cfg.ckpt_path)
+        system = build_system(cfg)
+        load_weights(system, checkpoint, cfg.ckpt_path)
+        trainer = build_trainer(cfg, with_callbacks=False)
+        try:
+            run = trainer.validate if stage == "validate" else trainer.test
+            run(system, datamodule=datamodule)
+        finally:
+            finish_run()
+        metrics = to_float_dict(trainer.callback_metrics)
+        name = "UniTeD"
+        if cfg.get("submission"):
+            from united.evaluation import write_submission
+
+            print(f"submission written to {write_submission(system, datamodule, cfg)}")
+    print(format_table({name: {k.split("/", 1)[-1]: v for k, v in metrics.items()}}))
+    out = write_metrics(cfg.paths.output_dir, metrics)
+    print(f"metrics written to {out}")
+    return metrics
+
+
+@hydra.main(version_base="1.3", config_path="../../conf", config_name="eval")
+def main(cfg: DictConfig) -> None:
+    evaluate(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,48 @@
+"""NAVSIM flavour (also the synthetic default): trajectory planning scored by PDMS (v1) or EPDMS (v2), plus
+the perception metrics of the jointly decoded agents and map."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from united.evaluation import PDMStream, split_dataset
+from united.metrics.collection import DetectionMAP, MapAP, MotionMetric, OpenLoopPlanning
+from united.metrics.pdm import score_many
+from united.metrics.pdm.metric import PDMSMetric
+from united.systems.base import DrivingSystem
+
+
+class NavsimSystem(DrivingSystem):
+    primary_metric = "pdm"
+
+    def __init__(self, *args, pdm_version: str = "v1", score_workers: int = 1, **kwargs) -> None:
+        self.pdm_version = pdm_version
+        self.score_workers = score_workers
+        super().__init__(*args, **kwargs)
+        self.pdm_stream = PDMStream()
+
+    def on_evaluation_start(self) -> None:
+        self.pdm_stream = PDMStream()
+
+    def build_metrics(self) -> nn.ModuleDict:
+        return nn.ModuleDict({"pdm": PDMSMetric(self.pdm_version), "det": DetectionMAP(), "map": MapAP(),
+                              "motion": MotionMetric(), "openloop": OpenLoopPlanning()})
+
+    def update_metrics(self, metrics: nn.ModuleDict, batch: dict, pred: dict, stage: str) -> None:
+        trajectories = pred["plan"]["traj"].detach().cpu().double().numpy()               # (B, 8, 3)
+        self.record_plans(batch["token"], trajectories)
+        dataset = split_dataset(self.trainer.datamodule, "val" if stage == "val" else "test")
+        items = [self.pdm_stream.item(dataset.get_clip(int(i)), traj)
+                 for i, traj in zip(batch["sample_index"].tolist(), trajectories)]
+        metrics["pdm"].update(batch["token"], score_many(items, self.pdm_version, workers=self.score_workers))
+        update_perception(metrics, batch, pred)
+        metrics["openloop"].update(pred["plan"]["traj"][:, :6], batch)
+
+
+def update_perception(metrics: nn.ModuleDict, batch: dict, pred: dict) -> None:
+    """Detection, map and motion metrics of the agent and map queries (shared by every flavour)."""
+    det = pred["det"]
+    metrics["det"].update({**det, "mask": torch.ones_like(det["scores"], dtype=torch.bool)}, batch)
+    metrics["map"].update(pred["map"], batch)
+    metrics["motion"].update(det, pred["motion"], batch)

@@ -1,0 +1,1 @@
+"""Framework utilities: instantiation at the edges, run bookkeeping, checkpoints, sweep summaries."""

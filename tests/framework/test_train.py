@@ -1,0 +1,125 @@
+"""Train / eval entry points on the tiny synthetic world and on tiny real-format fixtures."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.fixtures import b2d_fixture, navsim_fixture, nuscenes_fixture
+from united.eval import evaluate
+from united.train import train
+from united.utils.checkpoint import CheckpointMismatchError, load_checkpoint
+
+
+def test_default_fast_dev_run(make_cfg):
+    metrics = train(make_cfg("train", ["debug=fdr"]))
+    assert math.isfinite(metrics["train/loss_step"])
+    for key in ("val/pdms", "val/nc", "val/dac", "val/ep", "val/det/mAP", "val/map/mAP", "val/openloop/l2_avg_3s"):
+        assert key in metrics and math.isfinite(metrics[key]), key
+
+
+def test_default_run_writes_metrics_checkpoint_and_baselines(make_cfg, capsys):
+    cfg = make_cfg("train", ["baselines=[constant_velocity,expert]"])
+    train(cfg)
+    out = Path(cfg.paths.output_dir)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert {"val/pdms", "test/pdms", "baseline/expert/pdms", "baseline/constant_velocity/pdms"} <= set(metrics)
+    assert metrics["baseline/expert/pdms"] > metrics["baseline/constant_velocity/pdms"]
+    printed = capsys.readouterr().out
+    assert "| pdms |" in printed and "constant_velocity" in printed and str(out / "metrics.json") in printed
+    system, stored = load_checkpoint(out / "checkpoints" / "last.ckpt")
+    assert stored.paradigm.name == "unitd" and stored.data.image_hw == [32, 64]
+    assert all(torch.isfinite(p).all() for p in system.parameters())
+
+
+def test_eval_checkpoint_and_baseline_agent(make_cfg):
+    cfg = make_cfg("train", ["test=false"])
+    train(cfg)
+    ckpt = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    metrics = evaluate(make_cfg("eval", [f"ckpt_path={ckpt}"], out="eval"))
+    assert 0.0 <= metrics["val/pdms"] <= 1.0
+    expert = evaluate(make_cfg("eval", ["agent=expert"], out="expert"))
+    stationary = evaluate(make_cfg("eval", ["agent=stationary"], out="stationary"))
+    assert expert["val/pdms"] > stationary["val/pdms"]
+    assert (Path(cfg.paths.log_dir).parent / "expert" / "metrics.json").exists()
+    with pytest.raises(CheckpointMismatchError, match="paradigm"):
+        evaluate(make_cfg("eval", [f"ckpt_path={ckpt}", "paradigm=t5_id2"], out="bad"))
+
+
+def test_resume_from_last_is_identical(make_cfg):
+    straight = make_cfg("train", ["trainer.max_epochs=2", "test=false", "baselines=[]"], out="straight")
+    train(straight)
+    first = make_cfg("train", ["trainer.max_epochs=1", "test=false", "baselines=[]"], out="first")
+    train(first)
+    last = Path(first.paths.output_dir) / "checkpoints" / "last.ckpt"
+    resumed = make_cfg("train", ["trainer.max_epochs=2", "test=false", "baselines=[]", f"ckpt_path={last}"],
+                       out="resumed")
+    train(resumed)
+    a = torch.load(Path(straight.paths.output_dir) / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    b = torch.load(Path(resumed.paths.output_dir) / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a), "resumed training diverged from the uninterrupted run"
+
+
+def test_nan_loss_stops_with_step_and_term(make_cfg, monkeypatch):
+    from united.model.united import UniTeD
+
+    original = UniTeD.forward
+
+    def poisoned(self, batch):
+        losses = original(self, batch)
+        losses["map/pts"] = losses["map/pts"] * float("nan")
+        return losses
+
+    monkeypatch.setattr(UniTeD, "forward", poisoned)
+    with pytest.raises(FloatingPointError, match=r"step 0: map/pts=nan"):
+        train(make_cfg("train", ["debug=fdr", "trainer.detect_anomaly=false"]))
+
+
+# ------------------------------------------------------------------ the paper experiments on real-format fixtures
+def _real(tmp_path: Path, name: str) -> list[str]:
+    if name == "navsim":
+        data = navsim_fixture.write_navsim(tmp_path / "navsim", split="mini")
+        return [f"data.source.root={data['root']}", f"data.source.maps_root={data['maps']}",
+                "data.source.split_logs={train: mini}", "data.splits={train: train, val: train, test: train}",
+                "model.net.num_views=8"]
+    if name == "nuscenes":
+        nuscenes_fixture.write_nuscenes(tmp_path / "nusc")
+        return [f"data.source.root={tmp_path / 'nusc'}", f"data.source.version={nuscenes_fixture.VERSION}",
+                "data.splits={train: tiny_train, val: tiny_val, test: tiny_val}", "data.n_hist=1", "data.n_future=2"]
+    b2d_fixture.write_clip(tmp_path / "b2d")
+    split = tmp_path / "b2d" / "splits.json"
+    split.write_text(json.dumps({"train": [f"v1/{b2d_fixture.CLIP}"], "val": [f"v1/{b2d_fixture.CLIP}"]}))
+    return [f"data.source.root={tmp_path / 'b2d'}", f"data.source.split_file={split}",
+            "data.splits={train: train, val: train, test: train}", "data.n_hist=1", "data.n_future=4",
+            "anchors.files.path=${anchors.files.plan}", "anchors.files.traj=${anchors.files.plan}"]
+
+
+@pytest.mark.parametrize("experiment,dataset", [("synthetic", None), ("navsim_v1", "navsim"), ("navsim_v2", "navsim"),
+                                                ("bench2drive", "b2d"), ("nuscenes", "nuscenes")])
+def test_experiment_fast_dev_run(make_cfg, tiny_world, tmp_path, experiment, dataset):
+    """Every experiment's wiring (data source, system flavour, metrics) at the CPU model size."""
+    extra = [f"+experiment={experiment}", "model/net=cpu", "backbone=resnet18", "trainer=cpu", "debug=fdr",
+             "data.image_hw=[32,64]", "data.batch_size=2", "data.num_workers=0"]
+    a = tiny_world["anchors"]
+    extra += [f"anchors.files.agent={a}/agent.npy", f"anchors.files.map={a}/map.npy"]
+    if experiment == "bench2drive":
+        extra += [f"+anchors.files.path={a}/path.npy", f"+anchors.files.traj={a}/traj6.npy", "~anchors.files.plan"]
+    else:
+        extra += [f"anchors.files.plan={a}/plan.npy"]
+    if dataset:
+        extra += [e for e in _real(tmp_path, dataset) if not e.startswith("anchors.")]
+    else:
+        extra += ["data.prepare.rig=nuscenes6", "data.prepare.scenes=4", "model.net.num_views=6"]
+    metrics = train(make_cfg("train", extra))
+    assert math.isfinite(metrics["train/loss_step"])
+    assert any(k.startswith("val/") for k in metrics), metrics
+
+
+def test_missing_dataset_names_path_and_docs(make_cfg, tmp_path):
+    with pytest.raises(Exception, match=r"(?s)nowhere.*data/README.md"):
+        train(make_cfg("train", ["+experiment=navsim_v1", f"data.source.root={tmp_path / 'nowhere'}"]))
