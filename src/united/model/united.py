@@ -1,0 +1,318 @@
+"""UniTeD: backbone + unified truncated diffusion over agent, map and planning anchors, the Unified Diffusion
+Decoder, streaming memory with TTM, and the Anchor Refresh inference loop.
+
+Choices where the paper is silent (one line each):
+- tau_motion: motion modes are re-predicted from the agent query at every step and never fed back, so only the
+  agent anchor is refreshed (with tau_detection); tau_motion has no anchor to act on and is not used.
+- History frames in training reuse the current frame's command and ego status (the batch carries only those).
+- predict() is streaming-only: it processes the current frame; history comes from the carried MemoryBank.
+- In the separate layout both decoders run at every denoising step (planning attends to the fresh perception).
+- Memory t of a predicted frame is the last denoising level; TTM's t_cur is the sample's diffusion level.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from united.model.backbone import ImageBackbone
+from united.model.blocks import Tokens
+from united.model.decoder import NORMALIZER_TASK, PERCEPTION_TASKS, UnifiedDiffusionDecoder
+from united.model.diffusion import TruncatedDiffusion
+from united.model.embedding import TimestepEmbedder
+from united.model.losses import UniTeDCriterion
+from united.model.normalize import AGENT_DIM, AnchorNormalizer, decode_box
+from united.model.presets import get_preset
+from united.model.sampler import AnchorRefresh
+from united.model.temporal import MemoryBank, TemporalTransition
+
+FLAVOURS = {"trajectory": {"plan": "plan"}, "path_speed": {"path": "path", "traj": "plan"}}  # group -> target
+PARADIGM_CHOICES = {"layout": ("unified", "separate"), "perception": ("diffusion", "regression"),
+                    "planning": ("diffusion", "regression")}
+ARS_KEYS = {"agent": "detection", "map": "map"}  # the planning groups use "planning"
+FRAME_INTERVAL = 0.5  # seconds per waypoint of the planning / speed targets
+
+
+def load_anchor(task: str, source) -> torch.Tensor:
+    """A task's anchor prior from an array or a `.npy` path (clear error pointing at the anchor tool)."""
+    if isinstance(source, (str, Path)):
+        path = Path(source)
+        if not path.is_file():
+            raise FileNotFoundError(f"anchor file for task {task!r} not found: {path}; build it with "
+                                    f"`python -m united.anchors`")
+        source = np.load(path)
+    return torch.as_tensor(np.asarray(source), dtype=torch.float32)
+
+
+def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
+    """(..., P, 2) waypoints from the ego origin -> (..., P, 3) x, y, yaw along the direction of travel."""
+    prev = torch.cat([torch.zeros_like(points[..., :1, :]), points[..., :-1, :]], dim=-2)
+    d = points - prev
+    return torch.cat([points, torch.atan2(d[..., 1], d[..., 0]).unsqueeze(-1)], dim=-1)
+
+
+class UniTeD(nn.Module):
+    """The full model; ``loss_dict = model(batch)`` trains, ``model.predict(batch, memory)`` streams inference.
+
+    Args (Hydra-friendly; nested modules may be given built):
+        anchors: task -> `.npy` path or array: "agent" (Na, 11), "map" (Nm, 20, 2), and "plan" (Np, 8, 2)
+            for planning_flavour="trajectory" or "path" (Npath, 20, 2) + "traj" (Ntraj, 6, 2) for "path_speed".
+        backbone / diffusion / normalizer: built modules or kwargs dicts (ImageBackbone, TruncatedDiffusion,
+            AnchorNormalizer).
+        dim, num_blocks, num_heads, num_views, num_levels, image_hw: sizes (C, L, heads, V, FPN levels, (H, W)).
+        paradigm: {"layout": unified|separate, "perception": diffusion|regression, "planning": diffusion|regression}.
+        memory: {"mode": off|raw|ttm, "queue_len": n, "topk": task -> k}; ars: {"enabled", "detection", "map",
+            "motion", "planning"} thresholds tau. decoder: extra UnifiedDiffusionDecoder kwargs.
+        loss_weights: overrides of losses.DEFAULT_WEIGHTS.
+    """
+
+    def __init__(self, anchors: dict, planning_flavour: str = "trajectory", backbone=None, diffusion=None,
+                 normalizer=None, dim: int = 256, num_blocks: int = 6, num_heads: int = 8, num_views: int = 6,
+                 num_levels: int = 4, image_hw=(352, 640), paradigm: dict | None = None, memory: dict | None = None,
+                 ars: dict | None = None, decoder: dict | None = None, loss_weights: dict | None = None):
+        super().__init__()
+        if planning_flavour not in FLAVOURS:
+            raise ValueError(f"planning_flavour={planning_flavour!r}; choose one of {sorted(FLAVOURS)}")
+        self.plan_tasks = tuple(FLAVOURS[planning_flavour])
+        self.tasks = PERCEPTION_TASKS + self.plan_tasks
+        self.paradigm = self._check_paradigm(paradigm or {})
+        self.image_hw, self.num_views, self.dim = tuple(image_hw), num_views, dim
+        self._register_anchors(anchors)
+        self.backbone = self._build(backbone, ImageBackbone, out_dim=dim, num_levels=num_levels)
+        self.diffusion = self._build(diffusion, TruncatedDiffusion)
+        self.normalizer = self._build(normalizer, AnchorNormalizer)
+        self.t_embedder = TimestepEmbedder(dim)
+        self.command_embed = nn.Embedding(4, dim)  # Command: left, straight, right, unknown
+        self.ego_embed = nn.Sequential(nn.Linear(4, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
+
+        memory = {"mode": "ttm", "queue_len": 3, **(memory or {})}
+        self.memory_mode, self.queue_len = memory["mode"], memory["queue_len"]
+        topk = memory.get("topk") or {}
+        self.memory_topk = {t: min(topk.get(t, math.ceil(self.num_anchors(t) / 3)), self.num_anchors(t))
+                            for t in self.tasks}
+        self.ttm = TemporalTransition(dim) if self.memory_mode == "ttm" else None
+        self.new_memory()  # validates the memory options early
+
+        points = {t: self.anchor(t).shape[1] if t != "agent" else AGENT_DIM for t in self.tasks}
+        kw = dict(normalizer=self.normalizer, dim=dim, num_blocks=num_blocks, num_heads=num_heads,
+                  num_views=num_views, num_levels=num_levels, temporal=self.memory_mode != "off", **(decoder or {}))
+        groups = ([self.tasks] if self.paradigm["layout"] == "unified" else [PERCEPTION_TASKS, self.plan_tasks])
+        self.decoders = nn.ModuleList(UnifiedDiffusionDecoder({t: points[t] for t in g}, **kw) for g in groups)
+
+        ars = {"enabled": True, "detection": 0.30, "map": 0.45, "motion": 0.30, "planning": 0.30, **(ars or {})}
+        tau = {t: float(ars[ARS_KEYS.get(t, "planning")]) if ars["enabled"] else 0.0 for t in self.tasks}
+        self.ars = AnchorRefresh(tau)
+        self.criterion = UniTeDCriterion(self.normalizer, FLAVOURS[planning_flavour], loss_weights)
+
+    # ------------------------------------------------------------------ construction helpers
+    @classmethod
+    def from_preset(cls, name: str, **overrides) -> "UniTeD":
+        """Build from the `presets` registry; dict-valued overrides are merged into the preset's dicts."""
+        kwargs = get_preset(name)
+        kwargs.pop("anchor_counts")
+        for k, v in overrides.items():
+            kwargs[k] = {**kwargs[k], **v} if isinstance(v, dict) and isinstance(kwargs.get(k), dict) else v
+        return cls(**kwargs)
+
+    @staticmethod
+    def _build(spec, factory, **defaults):
+        if spec is None or isinstance(spec, dict):
+            return factory(**{**defaults, **(spec or {})})
+        return spec
+
+    @staticmethod
+    def _check_paradigm(paradigm: dict) -> dict:
+        out = {"layout": "unified", "perception": "diffusion", "planning": "diffusion"}
+        out.update({k: v for k, v in paradigm.items() if k in PARADIGM_CHOICES})
+        for key, choices in PARADIGM_CHOICES.items():
+            if out[key] not in choices:
+                raise ValueError(f"paradigm.{key}={out[key]!r}; choose one of {choices}")
+        return out
+
+    def _register_anchors(self, anchors: dict) -> None:
+        shapes = {"agent": (AGENT_DIM,), "map": (None, 2), "plan": (None, 2), "path": (None, 2), "traj": (None, 2)}
+        for task in self.tasks:
+            if task not in anchors:
+                raise ValueError(f"UniTeD: anchors[{task!r}] is missing (tasks: {self.tasks})")
+            a = load_anchor(task, anchors[task])
+            want = shapes[task]
+            if a.dim() != 1 + len(want) or any(w is not None and w != s for w, s in zip(want, a.shape[1:])):
+                raise ValueError(f"UniTeD: anchors[{task!r}] has shape {tuple(a.shape)}, expected (N, "
+                                 f"{', '.join('P' if w is None else str(w) for w in want)})")
+            self.register_buffer(f"anchor_{task}", a)  # frozen prior, as DiffusionDrive
+
+    def anchor(self, task: str) -> torch.Tensor:
+        return getattr(self, f"anchor_{task}")
+
+    def num_anchors(self, task: str) -> int:
+        return self.anchor(task).shape[0]
+
+    def diffused(self, task: str) -> bool:
+        return self.paradigm["perception" if task in PERCEPTION_TASKS else "planning"] == "diffusion"
+
+    def new_memory(self) -> MemoryBank:
+        shapes = {t: tuple(self.anchor(t).shape[1:]) for t in self.tasks}
+        return MemoryBank(self.dim, self.memory_topk, shapes, self.queue_len,
+                          self.memory_mode, box_tasks=("agent",), frame_interval=FRAME_INTERVAL)
+
+    # ------------------------------------------------------------------ shared pieces
+    def extract(self, img: torch.Tensor) -> list[list[torch.Tensor]]:
+        """img (B, T', V, 3, H, W) -> per frame a list of FPN levels (B*V, C, H_l, W_l); one backbone call."""
+        B, T, V = img.shape[:3]
+        levels = self.backbone(img.flatten(0, 2))                                   # [(B*T'*V, C, H_l, W_l)]
+        return [[f.unflatten(0, (B, T, V))[:, k].flatten(0, 1) for f in levels] for k in range(T)]
+
+    def encode(self, task: str, anchor: torch.Tensor) -> torch.Tensor:
+        return self.normalizer.encode(anchor, NORMALIZER_TASK[task])
+
+    def decode(self, task: str, u: torch.Tensor) -> torch.Tensor:
+        return self.normalizer.decode(u.clamp(-1.0, 1.0), NORMALIZER_TASK[task])  # clamp as DiffusionDrive
+
+    @staticmethod
+    def scores(task: str, out: dict) -> torch.Tensor:
+        """ARS / memory confidence (B, N): max class sigmoid (agent, map) or sigmoid of the plan score."""
+        return out[task]["logits"].sigmoid().amax(dim=-1)
+
+    def memory_tokens(self, readout, t_cur: torch.Tensor) -> Tokens | None:
+        """TTM-aligned (or raw) history tokens with positional embeddings of their moved anchors."""
+        if readout is None or not bool(readout.valid.any()):
+            return None
+        feat = readout.queries
+        if self.ttm is not None:
+            feat = self.ttm(readout.slot_queries(), readout.t_hist, t_cur, readout.dk).flatten(1, 2)
+        owner = {t: dec for dec in self.decoders for t in dec.tasks}
+        B, n = readout.t_hist.shape
+        pos = torch.cat([owner[t].embed_anchor(t, a.flatten(1, 2)).view(B, n, a.shape[2], -1)
+                         for t, a in readout.anchors.items()], dim=2)               # (B, n, K_total, C)
+        return Tokens(feat, pos.flatten(1, 2), readout.valid)
+
+    def decode_pass(self, x: dict[str, torch.Tensor], t: torch.Tensor, frame: dict, readout):
+        """One denoising pass of every decoder. x: task -> normalised anchors (B, N, ...); t (B,) diffusion level of
+        the diffused tasks (regression tasks use t = 0). Returns the per-block outputs and final tokens per task."""
+        B = t.shape[0]
+        zero = torch.zeros_like(t)
+        cond = {k: self.t_embedder(t if self.diffused(k) else zero) for k in self.tasks}    # task -> (B, C)
+        plan_extra = (self.command_embed(frame["command"]) + self.ego_embed(frame["ego_status"]))[:, None]
+        extra = {k: plan_extra for k in self.plan_tasks}
+        memory = self.memory_tokens(readout, t)
+        blocks, tokens, context = None, {}, None
+        for dec in self.decoders:
+            anchors = {k: self.decode(k, x[k]) for k in dec.tasks}
+            outs, final = dec(anchors, cond, frame["features"], frame["ego2img"], self.image_hw, extra, memory,
+                              context)
+            blocks = outs if blocks is None else [{**a, **b} for a, b in zip(blocks, outs)]
+            sizes = [x[k].shape[1] for k in dec.tasks]
+            tokens.update(zip(dec.tasks, final.feat.split(sizes, dim=1)))
+            context = Tokens(final.feat.detach(), final.pos.detach(), final.valid)
+        return blocks, tokens
+
+    def clean_or_noisy(self, B: int, t: torch.Tensor | int, generator=None) -> dict[str, torch.Tensor]:
+        """Normalised anchors per task: noised to t (clamped) for diffused tasks, the clean prior otherwise."""
+        x = {}
+        for k in self.tasks:
+            u0 = self.encode(k, self.anchor(k)).expand(B, *self.anchor(k).shape)
+            if self.diffused(k):
+                noise = torch.randn(u0.shape, generator=generator, device=u0.device)
+                u0 = self.diffusion.add_noise(u0, noise, t).clamp(-1.0, 1.0)
+            x[k] = u0
+        return x
+
+    def push_memory(self, bank: MemoryBank, last: dict, tokens: dict, t, timestamp, ego2global) -> None:
+        bank.push({k: tokens[k] for k in self.tasks}, {k: last[k]["anchor"] for k in self.tasks},
+                  {k: self.scores(k, last) for k in self.tasks}, t, timestamp, ego2global)
+
+    @staticmethod
+    def frame_inputs(batch: dict, features, k: int) -> dict:
+        return {"features": features, "ego2img": batch["ego2img"][:, k], "command": batch["command"],
+                "ego_status": batch["ego_status"]}
+
+    def sample_t(self, B: int, device) -> torch.Tensor:
+        if not any(self.diffused(k) for k in self.tasks):
+            return torch.zeros(B, dtype=torch.long, device=device)  # regression: a fixed t = 0
+        return self.diffusion.sample_train_timesteps(B, device)
+
+    # ------------------------------------------------------------------ training
+    def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        """Training step: history frames (no grad, independent t) fill the memory, then the current frame."""
+        img = batch["img"]                                                           # (B, T, V, 3, H, W)
+        B, T = img.shape[:2]
+        bank = self.new_memory()
+        if self.memory_mode != "off" and T > 1:
+            with torch.no_grad():
+                for k, feats in enumerate(self.extract(img[:, :-1])):
+                    t_k = self.sample_t(B, img.device)
+                    blocks, tokens = self.decode_pass(self.clean_or_noisy(B, t_k), t_k,
+                                                      self.frame_inputs(batch, feats, k),
+                                                      bank.read(batch["ego2global"][:, k], batch["timestamp"][:, k]))
+                    self.push_memory(bank, blocks[-1], tokens, t_k, batch["timestamp"][:, k],
+                                     batch["ego2global"][:, k])
+                    bank.reset(~batch["frame_valid"][:, k])  # padded history before the scene start
+        t = self.sample_t(B, img.device)
+        feats = self.extract(img[:, -1:])[0]
+        readout = bank.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
+        blocks, _ = self.decode_pass(self.clean_or_noisy(B, t), t, self.frame_inputs(batch, feats, T - 1), readout)
+        return self.criterion(blocks, batch, {k: self.anchor(k) for k in self.plan_tasks})
+
+    # ------------------------------------------------------------------ inference
+    def schedule(self) -> list[tuple[int, int]]:
+        """(t, t_prev) pairs: the DDIM list when anything diffuses, else a single pass at t = 0."""
+        if not any(self.diffused(k) for k in self.tasks):
+            return [(0, -1)]
+        return [(t, self.diffusion.prev_timestep(t)) for t in self.diffusion.timesteps]
+
+    @torch.no_grad()
+    def predict(self, batch: dict, memory: MemoryBank | None = None, generator: torch.Generator | None = None) -> dict:
+        """Streaming inference on the current frame with Anchor Refresh; memory is carried and reset at scene start."""
+        bank = memory if memory is not None else self.new_memory()
+        bank.reset(batch["scene_start"])
+        img = batch["img"]
+        B, T = img.shape[:2]
+        frame = self.frame_inputs(batch, self.extract(img[:, -1:])[0], T - 1)
+        readout = bank.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
+        priors = {k: self.encode(k, self.anchor(k)) for k in self.tasks}
+        x = {k: self.diffusion.init_sample(p.expand(B, *p.shape), generator).clamp(-1, 1) if self.diffused(k)
+             else p.expand(B, *p.shape) for k, p in priors.items()}
+        intermediates = []
+        for t, t_prev in self.schedule():
+            blocks, tokens = self.decode_pass(x, torch.full((B,), t, device=img.device), frame, readout)
+            last, refreshed = blocks[-1], {}
+            for k in self.tasks:
+                if self.diffused(k):
+                    x0 = self.encode(k, last[k]["anchor"]).clamp(-1, 1)
+                    x[k], refreshed[k] = self.ars.step(self.diffusion, x[k], x0, self.scores(k, last), priors[k],
+                                                       t, t_prev, k, generator)
+            plan = self.plan_outputs(last)
+            intermediates.append({"t": t, "t_prev": t_prev, "candidates": plan["candidates"],
+                                  "selected": plan["traj"], "refreshed": refreshed})
+        self.push_memory(bank, last, tokens, torch.full((B,), t, device=img.device),
+                         batch["timestamp"][:, -1], batch["ego2global"][:, -1])
+        return {**self.perception_outputs(last), "plan": self.plan_outputs(last), "memory": bank,
+                "intermediates": intermediates}
+
+    def perception_outputs(self, last: dict) -> dict:
+        boxes, velocity = decode_box(last["agent"]["anchor"])
+        det_p, map_p = last["agent"]["logits"].sigmoid(), last["map"]["logits"].sigmoid()
+        return {
+            "det": {"boxes": boxes, "velocity": velocity, "scores": det_p.amax(-1), "labels": det_p.argmax(-1)},
+            "motion": {"trajs": last["motion"]["trajs"], "mode_scores": last["motion"]["logits"].sigmoid()},
+            "map": {"points": last["map"]["anchor"], "scores": map_p.amax(-1), "labels": map_p.argmax(-1)},
+        }
+
+    def plan_outputs(self, last: dict) -> dict:
+        """Highest-scoring candidate per group; yaw from the waypoint direction; B2D adds path and speed."""
+        def select(group):
+            cand, score = last[group]["anchor"], last[group]["logits"][..., 0].sigmoid()   # (B, N, P, 2), (B, N)
+            return cand, score, cand[torch.arange(cand.shape[0]), score.argmax(dim=1)]
+        if self.plan_tasks == ("plan",):
+            cand, score, best = select("plan")
+            return {"traj": yaw_from_waypoints(best), "candidates": cand, "scores": score}
+        cand, score, best = select("traj")
+        path_cand, path_score, path = select("path")
+        prev = torch.cat([torch.zeros_like(best[:, :1]), best[:, :-1]], dim=1)
+        return {"traj": yaw_from_waypoints(best), "candidates": cand, "scores": score, "path": path,
+                "path_candidates": path_cand, "path_scores": path_score,
+                "speed": (best - prev).norm(dim=-1) / FRAME_INTERVAL}

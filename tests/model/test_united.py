@@ -1,0 +1,271 @@
+"""UniTeD assembly: paradigm switches train end to end, the predict loop, streaming memory, presets."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from united.model import UniTeD
+from united.model.presets import get_preset
+
+V, H, W = 2, 32, 64
+
+
+def make_anchors(counts: dict, seed: int = 0, flavour: str = "trajectory") -> dict:
+    """GT-like anchors: agent boxes scattered in the BEV, straight map segments, forward trajectories."""
+    g = np.random.default_rng(seed)
+    na, nm = counts["agent"], counts["map"]
+    agent = np.zeros((na, 11), np.float32)
+    agent[:, :2] = g.uniform(-30, 30, (na, 2))
+    agent[:, 3:6] = np.log([1.9, 4.5, 1.6])
+    agent[:, 6], agent[:, 7] = 0.0, 1.0
+    s = np.linspace(-4, 4, 20)
+    centre = g.uniform(-14, 14, (nm, 2))
+    map_ = np.stack([centre[:, :1] + s, np.repeat(centre[:, 1:], 20, 1)], -1).astype(np.float32)
+    anchors = {"agent": agent, "map": map_}
+
+    def trajs(n, p, step):
+        speed = g.uniform(0.5, 1.5, (n, 1)) * step
+        curv = g.uniform(-0.05, 0.05, (n, 1))
+        x = speed * np.arange(1, p + 1)
+        return np.stack([x, curv * x ** 2], -1).astype(np.float32)
+
+    if flavour == "trajectory":
+        anchors["plan"] = trajs(counts["plan"], 8, 5.0)
+    else:
+        anchors["path"] = trajs(counts["path"], 20, 1.0)
+        anchors["traj"] = trajs(counts["traj"], 6, 5.0)
+    return anchors
+
+
+def camera_rig(num_views: int) -> torch.Tensor:
+    """(V, 4, 4) ego -> pixel matrices of cameras looking outwards around the car (x forward, y left, z up)."""
+    K = torch.tensor([[W / 2, 0, W / 2], [0, W / 2, H / 2], [0, 0, 1.0]])
+    mats = []
+    for v in range(num_views):
+        yaw = 2 * math.pi * v / num_views
+        fwd = torch.tensor([math.cos(yaw), math.sin(yaw), 0.0])
+        left = torch.tensor([-math.sin(yaw), math.cos(yaw), 0.0])
+        R = torch.stack([-left, torch.tensor([0, 0, -1.0]), fwd])  # camera axes (right, down, forward)
+        P = torch.eye(4)
+        P[:3, :3] = K @ R
+        P[:3, 3] = K @ (-R @ torch.tensor([0.0, 0.0, 1.5]))
+        mats.append(P)
+    return torch.stack(mats)
+
+
+def make_batch(B: int = 2, T: int = 2, num_views: int = V, seed: int = 0, flavour="trajectory") -> dict:
+    g = torch.Generator().manual_seed(seed)
+    na, nm = 5, 4
+    boxes = torch.zeros(B, na, 7)
+    boxes[..., :2] = torch.rand(B, na, 2, generator=g) * 40 - 20
+    boxes[..., 3:6] = torch.tensor([4.5, 1.9, 1.6])
+    boxes[..., 6] = torch.rand(B, na, generator=g) * 6 - 3
+    mask = torch.ones(B, na, dtype=torch.bool)
+    mask[0, -2:] = False
+    ts = torch.arange(1, 13).float()
+    vel = torch.rand(B, na, 2, generator=g) * 4 - 2
+    s = torch.linspace(-5, 5, 20)
+    map_pts = torch.stack([s.expand(B, nm, 20) + torch.rand(B, nm, 1, generator=g) * 10,
+                           (torch.rand(B, nm, 1, generator=g) * 20 - 10).expand(B, nm, 20)], -1)
+    plan_x = torch.arange(1, 9).float() * 4.0
+    path_x = torch.arange(1, 21).float()
+    ego2global = torch.eye(4, dtype=torch.float64).repeat(B, T, 1, 1)
+    ego2global[..., 0, 3] = torch.arange(T, dtype=torch.float64) * 2.0
+    return {
+        "img": torch.randn(B, T, num_views, 3, H, W, generator=g),
+        "ego2img": camera_rig(num_views).expand(B, T, -1, -1, -1).clone(),
+        "image_hw": (H, W),
+        "ego2global": ego2global,
+        "timestamp": torch.arange(T, dtype=torch.float64).expand(B, T) * 0.5,
+        "frame_valid": torch.ones(B, T, dtype=torch.bool),
+        "scene_start": torch.tensor([True] + [False] * (B - 1)),
+        "token": [f"tok{i}" for i in range(B)], "scene": [f"scene{i}" for i in range(B)],
+        "sample_index": torch.arange(B),
+        "command": torch.tensor([1, 0] * B)[:B], "ego_status": torch.randn(B, 4, generator=g),
+        "gt_boxes": boxes, "gt_velocity": vel, "gt_labels": torch.where(mask, torch.arange(na) % 10, -1),
+        "gt_track_ids": torch.arange(na).expand(B, na), "gt_agent_mask": mask,
+        "gt_agent_future": boxes[..., None, :2] + vel[..., None, :] * ts[:, None] * 0.5,
+        "gt_agent_future_mask": mask[..., None].expand(B, na, 12).clone(),
+        "gt_map_points": map_pts, "gt_map_labels": torch.tensor([0, 1, 2, 0]).expand(B, nm),
+        "gt_map_mask": torch.ones(B, nm, dtype=torch.bool),
+        "gt_plan": torch.stack([plan_x, 0.05 * plan_x ** 2 / 8, torch.zeros(8)], -1).expand(B, 8, 3).clone(),
+        "gt_plan_mask": torch.ones(B, 8, dtype=torch.bool),
+        "gt_path": torch.stack([path_x, 0.01 * path_x ** 2], -1).expand(B, 20, 2).clone(),
+        "gt_path_mask": torch.ones(B, 20, dtype=torch.bool),
+        "gt_speed": torch.full((B, 6), 8.0), "gt_speed_mask": torch.ones(B, 6, dtype=torch.bool),
+    }
+
+
+# tiny sizes for speed; resnet10t instead of the preset's resnet18 (the B2D test keeps resnet18)
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny ops: one intra-op thread is faster (and less noisy) on the shared 2-core machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+TINY = {"dim": 32, "num_blocks": 2, "num_heads": 4, "num_views": V, "image_hw": (H, W),
+        "backbone": {"name": "resnet10t"}, "decoder": {"attn_dropout": 0.0}}
+COUNTS = {"agent": 12, "map": 6, "plan": 6, "path": 4, "traj": 4}
+TOPK = {"topk": {"agent": 4, "map": 2, "plan": 2, "path": 2, "traj": 2}}
+
+
+def tiny_model(flavour="trajectory", **kw) -> UniTeD:
+    torch.manual_seed(0)
+    kw = {**TINY, **kw}
+    kw["memory"] = {**TOPK, **kw.get("memory", {})}
+    return UniTeD.from_preset("cpu", anchors=make_anchors(COUNTS, flavour=flavour), planning_flavour=flavour, **kw)
+
+
+def assert_trains(model: UniTeD, batch: dict) -> dict:
+    losses = model(batch)
+    assert torch.isfinite(losses["loss"]), losses
+    losses["loss"].backward()
+    bad = [n for n, p in model.named_parameters() if p.requires_grad and (p.grad is None or not p.grad.isfinite().all())]
+    assert not bad, f"parameters without a finite gradient: {bad}"
+    return losses
+
+
+# (layout, perception, planning, memory, ars): Table 4 IDs 0-4, Table 5 IDs 0-4, Table 6 ID 0
+PARADIGMS = {
+    "t4_id0": ("separate", "regression", "regression", "ttm", False),
+    "t4_id1": ("separate", "regression", "diffusion", "ttm", True),
+    "t4_id2": ("unified", "regression", "regression", "ttm", False),
+    "t4_id3": ("unified", "regression", "diffusion", "ttm", True),
+    "t4_id4": ("unified", "diffusion", "diffusion", "ttm", True),
+    "t5_id0": ("unified", "regression", "regression", "off", False),
+    "t5_id1": ("unified", "regression", "regression", "raw", False),
+    "t5_id2": ("unified", "diffusion", "diffusion", "off", True),
+    "t5_id3": ("unified", "diffusion", "diffusion", "raw", True),
+    "t6_id0": ("unified", "diffusion", "diffusion", "ttm", False),
+    "sep_diff_raw": ("separate", "diffusion", "diffusion", "raw", True),
+}
+
+
+def paradigm_kwargs(layout, perception, planning, memory, ars) -> dict:
+    return {"paradigm": {"layout": layout, "perception": perception, "planning": planning},
+            "memory": {"mode": memory}, "ars": {"enabled": ars}}
+
+
+@pytest.mark.parametrize("name", sorted(PARADIGMS))
+def test_paradigms_train_with_gradients_everywhere(name):
+    model = tiny_model(**paradigm_kwargs(*PARADIGMS[name]))
+    losses = assert_trains(model, make_batch(T=2))
+    expected = {"det/cls", "det/box", "det/cns", "det/yns", "map/cls", "map/pts", "motion/cls", "motion/reg",
+                "plan/cls", "plan/reg", "loss"}
+    assert set(losses) == expected
+    assert (model.ttm is not None) == (PARADIGMS[name][3] == "ttm")
+
+
+def test_bench2drive_flavour_trains_and_predicts_path_and_speed():
+    model = tiny_model(flavour="path_speed", backbone={"name": "resnet18"})
+    batch = make_batch(T=2, flavour="path_speed")
+    losses = assert_trains(model, batch)
+    assert {"path/cls", "path/reg", "traj/cls", "traj/reg"} <= set(losses) and "plan/cls" not in losses
+    model.eval()
+    plan = model.predict(batch)["plan"]
+    assert plan["path"].shape == (2, 20, 2) and plan["traj"].shape == (2, 6, 3) and plan["speed"].shape == (2, 6)
+    step = plan["traj"][:, :, :2] - torch.cat([torch.zeros(2, 1, 2), plan["traj"][:, :-1, :2]], 1)
+    torch.testing.assert_close(plan["speed"], step.norm(dim=-1) / 0.5)
+
+
+def test_paper_preset_predict_shapes():
+    torch.manual_seed(0)
+    counts = get_preset("paper")["anchor_counts"]
+    model = UniTeD.from_preset("paper", anchors=make_anchors(counts), image_hw=(H, W)).eval()
+    assert len(model.decoders) == 1 and len(model.decoders[0].blocks) == 6
+    assert sum(model.num_anchors(t) for t in model.tasks) == 1024
+    out = model.predict(make_batch(B=1, T=1, num_views=8))
+    assert out["det"]["boxes"].shape == (1, 900, 7) and out["det"]["velocity"].shape == (1, 900, 2)
+    assert out["motion"]["trajs"].shape == (1, 900, 6, 12, 2) and out["motion"]["mode_scores"].shape == (1, 900, 6)
+    assert out["map"]["points"].shape == (1, 100, 20, 2) and out["map"]["labels"].shape == (1, 100)
+    assert out["plan"]["traj"].shape == (1, 8, 3) and out["plan"]["candidates"].shape == (1, 24, 8, 2)
+    assert len(out["intermediates"]) == 2 and torch.isfinite(out["plan"]["traj"]).all()
+
+
+def count_calls(module: torch.nn.Module, log: list) -> None:
+    module.register_forward_hook(lambda m, args, out: log.append(args))
+
+
+@pytest.mark.parametrize("steps", [1, 2, 5])
+def test_predict_calls_decoder_per_timestep_and_backbone_once(steps):
+    model = tiny_model().eval()
+    model.diffusion.set_timesteps(steps)
+    dec_calls, bb_calls, t_calls = [], [], []
+    count_calls(model.decoders[0], dec_calls)
+    count_calls(model.backbone, bb_calls)
+    count_calls(model.t_embedder, t_calls)
+    out = model.predict(make_batch(B=2, T=3))
+    assert len(dec_calls) == steps == len(out["intermediates"])
+    assert len(bb_calls) == 1 and bb_calls[0][0].shape[0] == 2 * V  # current frame only, B * V images
+    assert [i["t"] for i in out["intermediates"]] == model.diffusion.timesteps
+    assert [i["t_prev"] for i in out["intermediates"]] == model.diffusion.timesteps[1:] + [-1]
+    assert {int(a[0].unique()) for a in t_calls} == set(model.diffusion.timesteps)
+    assert set(out["intermediates"][0]["refreshed"]) == {"agent", "map", "plan"}
+
+
+def test_regression_paradigm_single_pass_at_t0():
+    model = tiny_model(**paradigm_kwargs(*PARADIGMS["t4_id2"])).eval()
+    dec_calls, t_calls = [], []
+    count_calls(model.decoders[0], dec_calls)
+    count_calls(model.t_embedder, t_calls)
+    out = model.predict(make_batch())
+    assert len(dec_calls) == 1 and out["intermediates"][0]["refreshed"] == {}
+    assert all(bool((a[0] == 0).all()) for a in t_calls)
+    # clean anchors in: the first block refines the prior itself, so two runs agree exactly
+    again = model.predict(make_batch())
+    torch.testing.assert_close(out["plan"]["candidates"], again["plan"]["candidates"])
+
+
+def test_streaming_memory_resets_at_scene_start():
+    model = tiny_model().eval()
+    batch = make_batch(B=2, T=1)
+    batch["scene_start"] = torch.tensor([True, True])
+    memory = model.predict(batch)["memory"]
+    assert len(memory) == 1
+    batch["scene_start"] = torch.tensor([True, False])
+    memory = model.predict(batch, memory=memory)["memory"]
+    readout = memory.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
+    per_slot = readout.valid.view(2, memory.queue_len, -1)[..., 0]  # (B, n) slot validity
+    assert per_slot.tolist() == [[True, False, False], [True, True, False]]
+
+
+def test_overfit_one_batch():
+    """Regression paradigm (deterministic inputs) on one sample: the loss falls 10x within 200 AdamW steps."""
+    model = tiny_model(num_views=1, **paradigm_kwargs("unified", "regression", "regression", "off", False))
+    batch = make_batch(B=1, T=1, num_views=1)
+    opt = torch.optim.AdamW(model.parameters(), lr=5e-3)
+    losses = []
+    for _ in range(200):
+        loss = model(batch)["loss"]
+        losses.append(float(loss))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if losses[-1] < losses[0] / 10:
+            break
+    assert losses[-1] < losses[0] / 10, (losses[0], losses[-1], len(losses))
+
+
+def test_missing_anchor_file_names_path_and_tool(tmp_path):
+    anchors = make_anchors(COUNTS)
+    anchors["map"] = str(tmp_path / "nope.npy")
+    with pytest.raises(FileNotFoundError, match=r"nope\.npy.*python -m united\.anchors"):
+        UniTeD.from_preset("cpu", anchors=anchors, **TINY)
+    np.save(tmp_path / "map.npy", make_anchors(COUNTS)["map"])
+    anchors["map"] = str(tmp_path / "map.npy")
+    assert UniTeD.from_preset("cpu", anchors=anchors, **TINY).num_anchors("map") == COUNTS["map"]
+
+
+def test_bad_options_are_rejected():
+    with pytest.raises(ValueError, match="paradigm.layout"):
+        tiny_model(paradigm={"layout": "stacked"})
+    with pytest.raises(ValueError, match="planning_flavour"):
+        UniTeD.from_preset("cpu", anchors=make_anchors(COUNTS), planning_flavour="speed", **TINY)
