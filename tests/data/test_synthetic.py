@@ -130,9 +130,10 @@ def test_external_ego_commands():
     world.step(straight)
     moved = transform_points(world.ego_pose[None, :2], np.linalg.inv(pose_matrix(*start)))[0]
     np.testing.assert_allclose(moved, [1.0, 0.0], atol=1e-6)
-    v = world.ego_v
+    v, before = world.ego_v, world.ego_pose.copy()
     world.step(EgoControl(acceleration=2.0, steering=0.0))
-    assert world.ego_v == pytest.approx(v, abs=1e-6)  # displacement uses the speed before the update
+    assert np.linalg.norm(world.ego_pose[:2] - before[:2]) == pytest.approx(v * 0.1, abs=1e-6)  # old speed moves
+    assert world.ego_v == pytest.approx(v + 0.2, abs=1e-6)  # ...and the acceleration applies from the next step
     with pytest.raises(ValueError, match="ego_command"):
         world.step(np.zeros((8, 2)))
 
@@ -198,3 +199,34 @@ def test_error_messages(dataset, tmp_path):
     _write_npz(scene / "scene.npz", arrays)
     with pytest.raises(SchemaError, match="ego.ego2global.*NaN"):
         src.load_frame("scene_00000", 0)
+
+
+# NAVSIM comfort bounds (nuPlan ego_is_comfortable): decel, jerk, lateral acceleration, yaw rate, yaw acceleration.
+COMFORT = {"decel": 4.05, "jerk": 4.13, "lat": 4.89, "yaw_rate": 0.95, "yaw_accel": 1.93}
+
+
+def _comfort_stats(poses: np.ndarray, dt: float = 0.1) -> dict[str, float]:
+    """Peak comfort quantities of a (T, 3) pose log, by finite differences of the poses alone."""
+    v = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1) / dt
+    accel = np.diff(v) / dt
+    yaw_rate = np.diff(np.unwrap(poses[:, 2])) / dt
+    return {"decel": float(-accel.min()), "jerk": float(np.abs(np.diff(accel) / dt).max()),
+            "lat": float(np.abs(v * yaw_rate).max()), "yaw_rate": float(np.abs(yaw_rate).max()),
+            "yaw_accel": float(np.abs(np.diff(yaw_rate) / dt).max())}
+
+
+def test_expert_is_comfortable_at_10hz():
+    # seeds that brake for red lights, stopped traffic and junction turns (hard braking before the fix)
+    peaks = []
+    for seed in (0, 4, 5, 6, 12, 15):
+        world = World(seed)
+        for _ in range(20):  # the warm-up that simulate() does not log
+            world.step()
+        log = [world.ego_pose.copy()]
+        for _ in range(95):
+            world.step()
+            log.append(world.ego_pose.copy())
+        peaks.append(_comfort_stats(np.stack(log)))
+    worst = {k: max(p[k] for p in peaks) for k in COMFORT}
+    assert all(worst[k] <= bound for k, bound in COMFORT.items()), worst
+    assert worst["decel"] > 1.0 and worst["lat"] > 1.0  # the seeds do brake and turn

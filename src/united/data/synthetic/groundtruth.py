@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from shapely.geometry import LineString, Polygon
 
 from united.data.geometry import pose_matrix, rotate_vectors, transform_boxes, transform_points, wrap_angle
 from united.data.schema import (AGENT_FUTURE_STEPS, EGO_FUTURE_STEPS, PATH_POINTS, PATH_SPACING_M, POLYGON_LAYERS,
@@ -42,16 +41,39 @@ def _nearby(items: list, bounds: list[tuple[np.ndarray, float]], centre: np.ndar
     return [it for it, (c, rad) in zip(items, bounds) if np.linalg.norm(c - centre) <= reach + rad]
 
 
-def _clip_lines(line: np.ndarray, r: Range) -> list[np.ndarray]:
-    out = shapely.clip_by_rect(LineString(line), r[0], r[2], r[1], r[3])
-    parts = getattr(out, "geoms", [out])
-    return [np.asarray(p.coords, np.float32)[:, :2] for p in parts if not p.is_empty and p.length > 1e-3]
+def _parts(geoms: np.ndarray, n: int, r: Range, keep) -> list[list[np.ndarray]]:
+    """Clip shapely geometries to the range at once; per input the (P, 2) coordinates of its kept parts."""
+    parts, owner = shapely.get_parts(shapely.clip_by_rect(geoms, r[0], r[2], r[1], r[3]), return_index=True)
+    ok = keep(parts)
+    parts, owner = parts[ok], owner[ok]
+    rings = shapely.get_exterior_ring(parts) if len(parts) and shapely.get_type_id(parts[0]) == 3 else parts
+    coords, part = shapely.get_coordinates(rings, return_index=True)
+    pieces = np.split(coords.astype(np.float32), np.flatnonzero(np.diff(part)) + 1) if len(coords) else []
+    out: list[list[np.ndarray]] = [[] for _ in range(n)]
+    for o, piece in zip(owner, pieces):
+        out[o].append(piece)
+    return out
 
 
-def _clip_polygon(poly: np.ndarray, r: Range) -> list[np.ndarray]:
-    out = shapely.clip_by_rect(Polygon(poly).buffer(0), r[0], r[2], r[1], r[3])
-    parts = getattr(out, "geoms", [out])
-    return [np.asarray(p.exterior.coords, np.float32)[:-1] for p in parts if isinstance(p, Polygon) and p.area > 1e-3]
+def _ragged_geoms(arrays: list[np.ndarray], make) -> np.ndarray:
+    return make(np.concatenate(arrays), indices=np.repeat(np.arange(len(arrays)), [len(a) for a in arrays]))
+
+
+def _clip_lines(lines: list[np.ndarray], r: Range) -> list[list[np.ndarray]]:
+    if not lines:
+        return []
+    geoms = _ragged_geoms(lines, shapely.linestrings)
+    return _parts(geoms, len(lines), r, lambda g: (shapely.get_type_id(g) == 1) & (shapely.length(g) > 1e-3))
+
+
+def _clip_polygons(polys: list[np.ndarray], r: Range) -> list[list[np.ndarray]]:
+    """Closed-ring outputs lose their repeated last vertex, as the schema stores polygons open."""
+    if not polys:
+        return []
+    closed = [np.concatenate([p, p[:1]]) for p in polys]
+    geoms = shapely.buffer(shapely.polygons(_ragged_geoms(closed, shapely.linearrings)), 0)
+    return [[q[:-1] for q in parts] for parts in
+            _parts(geoms, len(polys), r, lambda g: (shapely.get_type_id(g) == 3) & (shapely.area(g) > 1e-3))]
 
 
 class SceneGroundTruth:
@@ -76,7 +98,7 @@ class SceneGroundTruth:
     def frame(self, i: int, cameras: Cameras) -> Frame:
         snap = self.snaps[i]
         ego2global = pose_matrix(*snap.ego_pose)
-        to_ego = np.linalg.inv(ego2global)
+        to_ego = pl.inverse_pose_matrix(snap.ego_pose)
         return Frame(token=f"{self.scene}_{i:03d}", scene=self.scene, index=i, timestamp=float(snap.time),
                      cameras=cameras,
                      ego=EgoState(ego2global, snap.ego_velocity.astype(np.float32),
@@ -134,29 +156,27 @@ class SceneGroundTruth:
         r_map, r_plan = self.ranges.map, self.ranges.planning
         ego_xy = snap.ego_pose[:2]
         lanes = _nearby(list(self.net.lanes.values()), self.bounds["lanes"], ego_xy, r_plan)
-        lines, labels = [], []
-        for line, label in _nearby(self.net.lines, self.bounds["lines"], ego_xy, r_map):
-            for part in _clip_lines(transform_points(line, to_ego), r_map):
-                lines.append(part)
-                labels.append(label)
-        centerlines, ids = [], []
-        for lane in _nearby(lanes, [_bounds(lane.points) for lane in lanes], ego_xy, r_map):
-            parts = _clip_lines(transform_points(lane.points, to_ego), r_map)
-            if parts:  # a lane cut into several pieces by the crop keeps its longest one
-                centerlines.append(max(parts, key=lambda p: pl.cumulative_length(p)[-1]))
-                ids.append(lane.id)
+        near_lines = _nearby(self.net.lines, self.bounds["lines"], ego_xy, r_map)
+        clipped = _clip_lines([transform_points(line, to_ego) for line, _ in near_lines], r_map)
+        lines = [part for parts in clipped for part in parts]
+        labels = [label for (_, label), parts in zip(near_lines, clipped) for _ in parts]
+        map_lanes = _nearby(lanes, [_bounds(lane.points) for lane in lanes], ego_xy, r_map)
+        clipped = _clip_lines([transform_points(lane.points, to_ego) for lane in map_lanes], r_map)
+        # a lane cut into several pieces by the crop keeps its longest one
+        centerlines = [max(parts, key=lambda p: pl.cumulative_length(p)[-1]) for parts in clipped if parts]
+        ids = [lane.id for lane, parts in zip(map_lanes, clipped) if parts]
         present = set(ids)
         successors = {i: [s for s in self.net.lanes[i].successors if s in present] for i in ids}
         polygons = {layer: [] for layer in POLYGON_LAYERS}
         for layer, polys in self.static_polys.items():
             polys = _nearby(polys, self.bounds[layer], ego_xy, r_plan)
-            polygons[layer] = [p for poly in polys for p in _clip_polygon(transform_points(poly, to_ego), r_plan)]
+            polygons[layer] = [p for parts in _clip_polygons([transform_points(q, to_ego) for q in polys], r_plan)
+                               for p in parts]
         red = set(snap.red_lanes.tolist())
-        for lane_id in (lane.id for lane in lanes):
-            parts = _clip_polygon(transform_points(self.lane_polys[lane_id], to_ego), r_plan)
-            connector = self.net.lanes[lane_id].connector
-            polygons["lane_connector" if connector else "lane"] += parts
-            if lane_id in red:
+        clipped = _clip_polygons([transform_points(self.lane_polys[lane.id], to_ego) for lane in lanes], r_plan)
+        for lane, parts in zip(lanes, clipped):
+            polygons["lane_connector" if lane.connector else "lane"] += parts
+            if lane.id in red:
                 polygons["red_light"] += parts
         route, route_ids = self._route(snap, to_ego)
         return MapData(lines, np.asarray(labels, np.int64), centerlines, np.asarray(ids, np.int64), successors,

@@ -1,4 +1,4 @@
-"""Planar polyline helpers for the road builder and the simulator (world frame, numpy)."""
+"""Planar polyline and pose helpers for the road builder and the simulator (world frame, numpy)."""
 
 from __future__ import annotations
 
@@ -78,3 +78,12 @@ def concat(polylines: list[np.ndarray]) -> np.ndarray:
     for p in polylines[1:]:
         out.append(p[1:] if np.linalg.norm(p[0] - out[-1][-1]) < 1e-6 else p)
     return np.concatenate(out, 0)
+
+
+def inverse_pose_matrix(pose: np.ndarray) -> np.ndarray:
+    """(4, 4) world -> local matrix of a planar pose x, y, yaw (closed form, no general inverse)."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    m = np.eye(4)
+    m[:2, :2] = [[c, s], [-s, c]]
+    m[:2, 3] = -m[:2, :2] @ pose[:2]
+    return m

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from united.data.geometry import box_corners, pose_matrix
-from united.data.schema import AGENT_CLASSES, Cameras
+from united.data.geometry import box_corners
+from united.data.schema import Cameras
 from united.data.synthetic import polyline as pl
 from united.data.synthetic.roads import GREEN, YELLOW, RoadNetwork
 from united.data.synthetic.world import Snapshot
@@ -34,15 +34,23 @@ class RenderConfig:
     max_distance: float = 90.0
 
 
+def clip_near_batch(polys: np.ndarray, near: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland-Hodgman clip of N convex (N, K, 3) camera-frame polygons to z >= near, all at once.
+
+    Returns candidate vertices (N, 2K, 3) (each corner, then its edge's crossing) and a keep mask (N, 2K)."""
+    a, b = polys, np.roll(polys, -1, 1)
+    za, zb = a[..., 2:], b[..., 2:]
+    crossing = a + (near - za) / np.where(zb == za, 1.0, zb - za) * (b - a)
+    n, k = polys.shape[:2]
+    pts = np.stack([a, crossing], 2).reshape(n, 2 * k, 3)
+    keep = np.stack([za[..., 0] >= near, (za[..., 0] >= near) != (zb[..., 0] >= near)], 2).reshape(n, 2 * k)
+    return pts, keep
+
+
 def clip_near(poly: np.ndarray, near: float) -> np.ndarray:
-    """Sutherland-Hodgman clip of a (K, 3) camera-frame polygon to z >= near."""
-    out = []
-    for a, b in zip(poly, np.roll(poly, -1, 0)):
-        if a[2] >= near:
-            out.append(a)
-        if (a[2] >= near) != (b[2] >= near):
-            out.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
-    return np.asarray(out).reshape(-1, 3)
+    """Clip one (K, 3) camera-frame polygon to z >= near."""
+    pts, keep = clip_near_batch(poly[None], near)
+    return pts[0][keep[0]]
 
 
 def _band_quads(line: np.ndarray, width: float, dash: tuple[float, float] | None = None) -> np.ndarray:
@@ -112,7 +120,7 @@ class SceneRenderer:
 
     def render(self, snap: Snapshot) -> np.ndarray:
         """(V, H, W, 3) uint8 RGB images of the snapshot."""
-        world2ego = np.linalg.inv(pose_matrix(*snap.ego_pose))
+        world2ego = pl.inverse_pose_matrix(snap.ego_pose)
         boxes, colours = self._boxes(snap)
         images = np.stack([self._render_view(v, self.ego2cam[v] @ world2ego, boxes, colours)
                            for v in range(self.cameras.num_views)])
@@ -131,18 +139,22 @@ class SceneRenderer:
         uvw = cam @ self.cameras.intrinsics[view].T.astype(np.float64)
         return np.clip(uvw[..., :2] / uvw[..., 2:3], -1e5, 1e5)
 
+    def _clipped_pixels(self, view: int, cam: np.ndarray) -> list[np.ndarray]:
+        """Pixel polygons (int32) of camera-frame polygons (N, K, 3) in front of the near plane; the ones
+        crossing it are clipped (drawing order within one colour does not matter)."""
+        whole = (cam[..., 2] >= self.config.near).all(1)
+        pts, keep = clip_near_batch(cam[~whole], self.config.near)
+        uv = np.round(self._project(view, np.where(keep[..., None], pts, 1.0))).astype(np.int32)
+        return [*np.round(self._project(view, cam[whole])).astype(np.int32), *(p[k] for p, k in zip(uv, keep) if k.sum() >= 3)]
+
     def _render_view(self, view: int, world2cam: np.ndarray, boxes: np.ndarray, colours: np.ndarray) -> np.ndarray:
         img = self.background.copy()
         near, reach = self.config.near, self.config.max_distance
-        cam_pos = np.linalg.inv(world2cam)[:3, 3]
+        cam_pos = -world2cam[:3, :3].T @ world2cam[:3, 3]
         for colour, quads in self.layers:
             quads = quads[np.linalg.norm(quads[:, 0, :2] - cam_pos[:2], axis=1) < reach]
             cam = quads @ world2cam[:3, :3].T + world2cam[:3, 3]  # (N, 4, 3)
-            z = cam[..., 2]
-            whole = (z >= near).all(1)
-            polys = list(np.round(self._project(view, cam[whole])).astype(np.int32))
-            polys += [np.round(self._project(view, c)).astype(np.int32) for c in map(lambda q: clip_near(q, near), cam[~whole & (z >= near).any(1)]) if len(c) >= 3]
-            cv2.fillPoly(img, polys, colour)
+            cv2.fillPoly(img, self._clipped_pixels(view, cam[(cam[..., 2] >= near).any(1)]), colour)
         self._draw_boxes(img, view, world2cam, boxes, colours)
         return img
 
@@ -154,22 +166,29 @@ class SceneRenderer:
         centre = cam.mean(1)  # (N, 3)
         dist = np.linalg.norm(centre, axis=1)
         keep = (dist < self.config.max_distance) & (cam[..., 2] >= self.config.near).any(1)
-        normals_w = corners[:, FACES].mean(2) - corners.mean(1)[:, None]  # (N, 5, 3) outward, world
+        order = np.flatnonzero(keep)[np.argsort(-dist[keep])]
+        faces = cam[order][:, FACES]  # (M, 5, 4, 3)
+        mid = faces.mean(2)
+        facing = ((mid - centre[order, None]) * mid).sum(-1) < 0  # (M, 5) outward normal towards the camera
+        normals_w = corners[order][:, FACES].mean(2) - corners[order].mean(1)[:, None]  # (M, 5, 3) outward, world
         normals_w /= np.linalg.norm(normals_w, axis=-1, keepdims=True)
-        shade = 0.45 + 0.55 * np.clip(normals_w @ SUN, 0, 1)  # (N, 5)
-        for i in np.flatnonzero(keep)[np.argsort(-dist[keep])]:
-            faces = cam[i][FACES]  # (5, 4, 3)
-            facing = (faces.mean(1) - centre[i]) * faces.mean(1)
-            for f in np.flatnonzero(facing.sum(1) < 0):
-                poly = clip_near(faces[f], self.config.near)
-                if len(poly) < 3:
-                    continue
-                uv = np.round(self._project(view, poly)).astype(np.int32)
-                colour = tuple(float(c) for c in colours[i] * shade[i, f])
-                cv2.fillPoly(img, [uv], colour)
-                cv2.polylines(img, [uv], True, tuple(c * 0.6 for c in colour), 1)
+        shade = 0.45 + 0.55 * np.clip(normals_w @ SUN, 0, 1)  # (M, 5)
+        box_i, face_i = np.nonzero(facing)  # row-major: far boxes first
+        pts, ok = clip_near_batch(faces[box_i, face_i], self.config.near)
+        uv = np.round(self._project(view, np.where(ok[..., None], pts, 1.0))).astype(np.int32)
+        tint = colours[order][box_i] * shade[box_i, face_i][:, None]  # (F, 3)
+        h, w = img.shape[:2]
+        for poly, k, colour in zip(uv, ok, tint.tolist()):
+            poly = poly[k]
+            if len(poly) < 3 or (poly[:, 0] < 0).all() or (poly[:, 0] >= w).all() or (poly[:, 1] >= h).all() \
+                    or (poly[:, 1] < 0).all():
+                continue
+            cv2.fillPoly(img, [poly], colour)
+            cv2.polylines(img, [poly], True, [c * 0.6 for c in colour], 1)
 
     def _effects(self, images: np.ndarray) -> np.ndarray:
+        if not (self.config.lighting or self.config.noise or self.config.occlusion):
+            return images
         out = images.astype(np.float32) * self.gain
         if self.config.noise:
             out += self.rng.normal(0.0, 6.0, out.shape)

@@ -21,15 +21,15 @@ GREEN, YELLOW, RED = 0, 1, 2
 class RoadConfig:
     route_length: float = 320.0  # corridor length the ego can drive (m)
     lanes_per_direction: tuple[int, int] = (1, 3)
-    lane_width: tuple[float, float] = (3.2, 3.8)
+    lane_width: tuple[float, float] = (3.5, 3.9)  # wide enough that a tracked 2.3 m ego keeps ~0.5 m each side
     speed_limits: tuple[float, ...] = (8.33, 11.11, 13.89)  # 30 / 40 / 50 km/h
     p_intersection: float = 0.4
     p_t_junction: float = 0.35
     p_midblock_crosswalk: float = 0.5
     stub_length: float = 45.0
     green_s: float = 7.0
-    yellow_s: float = 2.0
-    all_red_s: float = 1.0
+    yellow_s: float = 3.0
+    all_red_s: float = 3.0  # long enough for a slow turn that entered at the end of green to clear
 
 
 @dataclass
@@ -90,6 +90,10 @@ class RoadNetwork:
         """GREEN / YELLOW / RED of the signal that gates entering ``lane`` (GREEN if unsignalled)."""
         return GREEN if lane.light is None else self.arm_state(*lane.light, t)
 
+    def light_keys(self) -> list[tuple[int, int]]:
+        """(intersection, inbound arm) of every signal head."""
+        return [(j, a) for j, junction in enumerate(self.intersections) for a in junction.inbound_arms]
+
     def arm_state(self, junction_index: int, arm: int, t: float) -> int:
         """Signal of one inbound arm: each arm gets an exclusive green, then yellow, then all-red."""
         cfg = self.config
@@ -116,6 +120,7 @@ class _Builder:
         self.half = self.n * self.w  # road half width (kerb to divider)
         self.junction_half = self.half + 5.0  # room for the crosswalk band inside the square
         self.speed = float(rng.choice(cfg.speed_limits))
+        self.ego_lane = int(rng.integers(self.n))  # the ego keeps this lane index (no lane changes)
         self.lanes: dict[int, Lane] = {}
         self.roads: list[Road] = []
         self.intersections: list[Intersection] = []
@@ -179,7 +184,10 @@ class _Builder:
         if self.rng.random() < self.cfg.p_t_junction:
             arms.remove(int(self.rng.choice([0, 1, 3])))
         exits = [a for a in arms if a != 2]
-        exit_arm = int(self.rng.choice(exits))
+        allowed = [a for a in exits if self._turn_allowed(2, a, self.ego_lane)]
+        if not allowed:
+            return None
+        exit_arm = int(self.rng.choice(allowed))
         ends = {a: centre + h * _unit(yaw + a * np.pi / 2) for a in arms}
         stubs = {a: pl.straight(ends[a], yaw + a * np.pi / 2, self.cfg.stub_length) for a in exits if a != exit_arm}
         square = Polygon(centre + h * np.sqrt(2) * np.stack([_unit(yaw + np.pi / 4 + k * np.pi / 2) for k in range(4)]))
@@ -206,6 +214,12 @@ class _Builder:
                                                float(self.rng.uniform(0, period * len(arms))), lights))
         self.route_movements.append((j, 2, exit_arm))
         return ends[exit_arm], yaw + exit_arm * np.pi / 2
+
+    def _turn_allowed(self, inbound: int, outbound: int, lane: int) -> bool:
+        """Left turns only from the inner lane, right turns only from the outer one, so that the movements
+        of one arm (green together) never cross each other."""
+        turn = (outbound - inbound) % 4  # 2: straight, 3: left, 1: right (arms counted anticlockwise)
+        return turn == 2 or (turn == 3 and lane == 0) or (turn == 1 and lane == self.n - 1)
 
     # ---------------------------------------------------------------- lanes
     def _new_lane(self, points: np.ndarray, **kw) -> int:
@@ -248,6 +262,8 @@ class _Builder:
                         continue
                     _, outbound = self._arm_lanes(j, b)
                     for i, (src, dst) in enumerate(zip(inbound, outbound)):
+                        if not self._turn_allowed(a, b, i):
+                            continue
                         p, q = self.lanes[src].points, self.lanes[dst].points
                         yaw0, yaw1 = pl.headings(p)[-1], pl.headings(q)[0]
                         cid = self._new_lane(pl.bezier(p[-1], yaw0, q[0], yaw1), connector=True, light=(j, a),
@@ -258,7 +274,7 @@ class _Builder:
 
     def _finish(self) -> RoadNetwork:
         connectors = self._connect()
-        lane_index = int(self.rng.integers(self.n))
+        lane_index = self.ego_lane
         route = [self.roads[self.corridor_roads[0]].forward[lane_index]]
         for k, (j, a, b) in enumerate(self.route_movements):
             route += [connectors[(j, a, b, lane_index)], self.roads[self.corridor_roads[k + 1]].forward[lane_index]]

@@ -57,7 +57,7 @@ def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
             np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
             info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
-            zf.writestr(info, buf.getvalue())
+            zf.writestr(info, buf.getvalue(), compresslevel=1)  # fast; level 6 saves little on float arrays
 
 
 def _ragged(prefix: str, arrays: list[np.ndarray], width: int) -> dict[str, np.ndarray]:

@@ -17,8 +17,8 @@ from united.data.geometry import wrap_angle
 from united.data.schema import FRAME_DT
 from united.data.synthetic import polyline as pl
 from united.data.synthetic.roads import RED, RoadConfig, RoadNetwork, build_network
-from united.data.synthetic.traffic import (DT, IDM, LABEL, SIZES, LaneFollower, Obstacles, Pedestrian, StaticObject,
-                                           Vehicle, crossing_clear)
+from united.data.synthetic.traffic import (DT, IDM, LABEL, SIZES, Fleet, Obstacles, Pedestrian, StaticObject,
+                                           crossings_clear)
 
 # nuPlan Chrysler Pacifica; the ego frame origin is the rear axle.
 EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT = 5.176, 2.297, 1.777
@@ -79,15 +79,27 @@ class World:
         self.route_points = pl.concat([net.lanes[i].points for i in net.route])
         self.route_s = pl.cumulative_length(self.route_points)
         tc = config.traffic
-        v0 = 0.0 if self.rng.random() < tc.p_ego_standstill else float(self.rng.uniform(0.4, 1.0)) * net.lanes[net.route[0]].speed_limit
-        self.expert = LaneFollower(net, net.route, config.ego_start_s, v0, 1e9, EGO_FRONT, EGO_WIDTH / 2, config.idm)
-        self.ego_pose = self.expert.pose
-        self.ego_v, self.ego_a, self.ego_yaw_rate = v0, 0.0, 0.0
+        limit = net.lanes[net.route[0]].speed_limit
+        v0 = 0.0 if self.rng.random() < tc.p_ego_standstill else float(self.rng.uniform(0.4, 1.0)) * limit
+        # Row 0 of the fleet is the expert ego on its route (reference point: rear axle); agents follow.
+        self.fleet = Fleet(net, config.idm, self.rng)
+        self.fleet.add(net.route, config.ego_start_s, v0, limit, np.array([EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT]), -1,
+                       -1, front=EGO_FRONT, extendable=False)
+        self.fleet.v[0] = self._comfortable_start(v0)
+        self.ego_pose = self.fleet.poses()[0]
+        self.ego_v, self.ego_a, self.ego_yaw_rate = float(self.fleet.v[0]), 0.0, 0.0
         self._next_id = 0
-        self.vehicles: list[Vehicle] = []
         self.pedestrians: list[Pedestrian] = []
         self.statics: list[StaticObject] = []
         self._spawn()
+
+    def _comfortable_start(self, v0: float, b: float = 1.5) -> float:
+        """Cap the ego's initial speed so that it can stop at the first stop line and take the curves ahead
+        braking at ``b`` (the logged expert must be comfortable from its first frame)."""
+        path = self.fleet.paths[0]
+        gap = path.signal_s[path.signal_s > self.fleet.s[0]] - self.fleet.s[0] - EGO_FRONT - 2.0
+        stop = float(np.sqrt(2 * b * max(gap[0], 0.0))) if len(gap) else np.inf
+        return min(v0, stop, float(self.fleet.curve_limits()[0][0]))
 
     # ---------------------------------------------------------------- spawning
     def _new_id(self) -> int:
@@ -111,6 +123,7 @@ class World:
                 s += float(rng.uniform(*tc.vehicle_gap))
         if rng.random() < tc.p_stalled:
             self._spawn_stalled(taken)
+        self.fleet.extend()
         self._spawn_pedestrians()
         self._spawn_roadside()
 
@@ -122,21 +135,21 @@ class World:
         size = self._size(name)
         limit = net.lanes[lane_id].speed_limit
         v_des = 0.0 if stalled else (rng.uniform(3.5, 6.0) if name == "bicycle" else rng.uniform(0.8, 1.05) * limit)
-        driver = LaneFollower(net, [lane_id], s, v_des * rng.uniform(0.5, 1.0), v_des, size[0] / 2, size[1] / 2,
-                              self.config.idm, rng)
-        xy = driver.pose[:2]
+        v = v_des * rng.uniform(0.5, 1.0)
+        lane = net.lanes[lane_id]
+        xy = pl.pose_at(lane.points, lane.s, s)[:2]
         if min(np.linalg.norm(xy - t) for t in taken) < 12.0:
             return
         taken.append(xy)
-        driver.extend()
-        self.vehicles.append(Vehicle(self._new_id(), LABEL[name], size, driver))
+        self.fleet.add([lane_id], s, v, v_des, size, self._new_id(), LABEL[name])
 
     def _spawn_stalled(self, taken: list[np.ndarray]) -> None:
         s_route = self.config.ego_start_s + float(self.rng.uniform(35, 80))
-        k = int(np.searchsorted(self.expert.lane_starts, s_route, side="right") - 1)
-        lane_id = self.network.route[min(k, len(self.network.route) - 1)]
+        starts = np.cumsum([0.0] + [self.network.lanes[i].length for i in self.network.route])
+        k = min(int(np.searchsorted(starts, s_route, side="right") - 1), len(self.network.route) - 1)
+        lane_id = self.network.route[k]
         if not self.network.lanes[lane_id].connector:
-            self._spawn_vehicle(lane_id, s_route - self.expert.lane_starts[k], False, taken, stalled=True)
+            self._spawn_vehicle(lane_id, s_route - starts[k], False, taken, stalled=True)
 
     def _spawn_pedestrians(self) -> None:
         rng, tc, net = self.rng, self.config.traffic, self.network
@@ -186,49 +199,61 @@ class World:
         c = np.array([x, y]) + EGO_REAR_TO_CENTRE * np.array([np.cos(yaw), np.sin(yaw)])
         return np.array([*c, EGO_HEIGHT / 2, EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT, yaw])
 
-    def _agents(self) -> list:
-        return [*self.vehicles, *self.pedestrians, *self.statics]
+    def _others(self) -> list:
+        return [*self.pedestrians, *self.statics]
 
-    def _obstacles(self, agents: list) -> Obstacles:
-        ids = np.array([-1] + [a.track_id for a in agents])
-        boxes = np.stack([self.ego_box()] + [a.box() for a in agents])
+    def _obstacles(self) -> Obstacles:
+        """Ego first, then the fleet (both predicted 1 s ahead: ego at constant velocity, vehicles along
+        their paths), then pedestrians and statics (their claimed footprints, see Pedestrian.claimed_box)."""
+        others = self._others()
         yaw = self.ego_pose[2]
-        vel = np.stack([self.ego_v * np.array([np.cos(yaw), np.sin(yaw)])] + [a.velocity() for a in agents])
-        return Obstacles.from_boxes(ids, boxes, vel)
+        ego_vel = self.ego_v * np.array([np.cos(yaw), np.sin(yaw)])
+        other_vel = np.array([o.velocity() for o in others]).reshape(-1, 2)
+        other_boxes = np.array([o.box() for o in others]).reshape(-1, 7)
+        ego = self.ego_box()[None]
+        ids = np.concatenate([self.fleet.track_ids, [o.track_id for o in others]]).astype(np.int64)
+        boxes = np.concatenate([ego, self.fleet.boxes()[1:], other_boxes])
+        claimed = np.array([o.claimed_box() for o in others]).reshape(-1, 7)
+        ahead = np.concatenate([ego + np.pad(ego_vel, (0, 5)), self.fleet.boxes(ahead=1.0)[1:], claimed])
+        vel = np.concatenate([ego_vel[None], self.fleet.velocities()[1:], other_vel])
+        return Obstacles.from_boxes(ids, boxes, ahead, vel)
 
     def step(self, ego_command: EgoControl | np.ndarray | None = None) -> None:
-        obstacles = self._obstacles(self._agents())
-        accels = [v.driver.plan_accel(obstacles, v.track_id, self.time) for v in self.vehicles]
-        moving = np.isin(obstacles.ids, [-1] + [v.track_id for v in self.vehicles])
-        vehicle_obstacles = Obstacles(obstacles.ids[moving], obstacles.centres[moving],
-                                      obstacles.velocities[moving], obstacles.points[moving])
-        for ped in self.pedestrians:
-            ped.step(crossing_clear(ped.path[[0, -1]], vehicle_obstacles))
-        self._step_ego(ego_command, obstacles)
-        for vehicle, a in zip(self.vehicles, accels):
-            vehicle.driver.advance(a)
-        self.vehicles = [v for v in self.vehicles if v.driver.extend()]  # dead ends leave the map
+        obstacles = self._obstacles()
+        accels = self.fleet.plan_accel(obstacles, self.time)
+        moving = slice(0, len(self.fleet))  # the ego and the vehicles come first in the obstacles
+        walks = np.array([p.path[[0, -1]] for p in self.pedestrians]).reshape(-1, 2, 2)
+        clear = crossings_clear(walks, obstacles.centres[moving], obstacles.velocities[moving])
+        for ped, ok in zip(self.pedestrians, clear):
+            ped.step(bool(ok))
+        before_pose, before_v = self.ego_pose.copy(), self.ego_v
+        self.fleet.advance(accels)
+        self._move_ego(ego_command)
+        self.ego_v = self._ego_speed(ego_command, before_pose, before_v)
+        self.ego_a = (self.ego_v - before_v) / DT
+        self.ego_yaw_rate = float(wrap_angle(self.ego_pose[2] - before_pose[2])) / DT
+        if ego_command is not None:  # keep the expert's route position in sync for a later hand-back
+            self.fleet.s[0], self.fleet.v[0], self.fleet.a[0] = self.route_progress(), self.ego_v, self.ego_a
+        self.fleet.keep(self.fleet.extend())  # dead ends leave the map
         self.time += DT
 
-    def _step_ego(self, command: EgoControl | np.ndarray | None, obstacles: Obstacles) -> None:
-        before_pose, before_v = self.ego_pose.copy(), self.ego_v
+    def _ego_speed(self, command: EgoControl | np.ndarray | None, before_pose: np.ndarray, before_v: float) -> float:
         if command is None:
-            self.expert.advance(self.expert.plan_accel(obstacles, -1, self.time))
-            self.ego_pose = self.expert.pose
+            return float(self.fleet.v[0])
+        if isinstance(command, EgoControl):  # the bicycle moved with the old speed; the new one applies next step
+            return max(0.0, before_v + command.acceleration * DT)
+        return float(np.linalg.norm(self.ego_pose[:2] - before_pose[:2])) / DT
+
+    def _move_ego(self, command: EgoControl | np.ndarray | None) -> None:
+        if command is None:
+            self.ego_pose = self.fleet.poses()[0]
         elif isinstance(command, EgoControl):
             x, y, yaw = self.ego_pose
-            v = max(0.0, before_v + command.acceleration * DT)
-            yaw_new = yaw + before_v / EGO_WHEELBASE * np.tan(command.steering) * DT
-            self.ego_pose = np.array([x + before_v * np.cos(yaw) * DT, y + before_v * np.sin(yaw) * DT,
+            yaw_new = yaw + self.ego_v / EGO_WHEELBASE * np.tan(command.steering) * DT
+            self.ego_pose = np.array([x + self.ego_v * np.cos(yaw) * DT, y + self.ego_v * np.sin(yaw) * DT,
                                       float(wrap_angle(yaw_new))])
         else:
             self.ego_pose = self._track_trajectory(np.asarray(command, np.float64))
-        displacement = np.linalg.norm(self.ego_pose[:2] - before_pose[:2])
-        self.ego_v = float(self.expert.v if command is None else displacement / DT)
-        self.ego_a = (self.ego_v - before_v) / DT
-        self.ego_yaw_rate = float(wrap_angle(self.ego_pose[2] - before_pose[2])) / DT
-        if command is not None:  # keep the expert's route position in sync for a later hand-back
-            self.expert.s, self.expert.v = self.route_progress(), self.ego_v
 
     def _track_trajectory(self, poses: np.ndarray) -> np.ndarray:
         if poses.ndim != 2 or poses.shape[1] != 3 or not np.isfinite(poses).all():
@@ -247,15 +272,16 @@ class World:
         return float(self.route_s[int(d.argmin())])
 
     def snapshot(self) -> Snapshot:
-        agents = self._agents()
-        boxes = np.stack([a.box() for a in agents]) if agents else np.zeros((0, 7))
-        vel = np.stack([a.velocity() for a in agents]) if agents else np.zeros((0, 2))
+        others = self._others()
+        boxes = np.concatenate([self.fleet.boxes()[1:], np.array([o.box() for o in others]).reshape(-1, 7)])
+        vel = np.concatenate([self.fleet.velocities()[1:], np.array([o.velocity() for o in others]).reshape(-1, 2)])
+        ids = np.concatenate([self.fleet.track_ids[1:], [o.track_id for o in others]]).astype(np.int64)
+        labels = np.concatenate([self.fleet.labels[1:], [o.label for o in others]]).astype(np.int64)
         red = [lane.id for lane in self.network.lanes.values()
                if lane.connector and self.network.light_state(lane, self.time) == RED]
         return Snapshot(self.time, self.ego_pose.copy(), np.array([self.ego_v, 0.0]),
-                        np.array([self.ego_a, self.ego_v * self.ego_yaw_rate]), self.expert.s,
-                        np.array([a.track_id for a in agents], np.int64), np.array([a.label for a in agents], np.int64),
-                        boxes, vel, np.array(red, np.int64))
+                        np.array([self.ego_a, self.ego_v * self.ego_yaw_rate]), float(self.fleet.s[0]),
+                        ids, labels, boxes, vel, np.array(red, np.int64))
 
 
 def simulate(world: World, frames: int, warmup_s: float = 2.0, frame_dt: float = FRAME_DT) -> list[Snapshot]:
