@@ -52,9 +52,22 @@ def compose_cfg(config_name: str, overrides: list[str], output_dir: Path) -> Dic
     with open_dict(cfg):
         cfg.hydra.runtime.output_dir = str(output_dir)
         cfg.hydra.job.num = 0
+        cfg.paths.output_dir = str(output_dir)  # literal: stays right after another test re-sets HydraConfig
     HydraConfig.instance().set_config(cfg)
     output_dir.mkdir(parents=True, exist_ok=True)
     return cfg
+
+
+@pytest.fixture(scope="session")
+def trained_run(tiny_world, tmp_path_factory) -> tuple[DictConfig, dict]:
+    """One short training run (fit, test, baselines) shared by the tests that need a checkpoint."""
+    from united.train import train
+
+    tmp = tmp_path_factory.mktemp("trained")
+    cfg = compose_cfg("train", tiny_overrides(tiny_world, tmp) + ["baselines=[constant_velocity,expert]"], tmp / "run")
+    metrics = train(cfg)
+    GlobalHydra.instance().clear()
+    return cfg, metrics
 
 
 @pytest.fixture

@@ -1,5 +1,6 @@
 # The synthetic multi-view driving world (generated on first use into data/synthetic/<rig>_<size>_s<seed>).
 _target_: united.data.datamodule.ClipDataModule
+_convert_: all  # plain lists and dicts: checkpoints then load with weights_only=True
 prepare:
   _target_: united.data.synthetic.ensure_synthetic
   _partial_: true
@@ -17,7 +18,8 @@ source:
 batch_size: 4
 num_workers: 2
 pin_memory: false
-n_hist: 3
+# history frames per clip (the paper experiments use 3; the CPU default 1 to fit 15 minutes)
+n_hist: 1
 n_future: 8
 image_hw: [96, 192]
 # map GT range (x_min, x_max, y_min, y_max) in the ego frame, metres: 60 x 30 m as MapTR's roi
@@ -27,3 +29,7 @@ max_agents: 64
 max_map: 64
 augment: false
 seed: ${seed}
+# dataset split behind each role (two roles may share a split, e.g. nuScenes evaluates on val)
+splits: {train: train, val: val, test: test}
+# null: every bad frame is an error; true: bad frames are skipped, counted and logged
+skip_bad_frames: null

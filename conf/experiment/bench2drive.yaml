@@ -9,6 +9,7 @@ defaults:
   - override /trainer: ddp
 tags: [bench2drive, paper]
 data:
+  n_hist: 3
   image_hw: [352, 640]
   batch_size: 64
   num_workers: 8
@@ -18,3 +19,5 @@ model:
 trainer:
   max_epochs: 100
 optimized_metric: val/l2_avg
+memory:
+  queue_len: 3

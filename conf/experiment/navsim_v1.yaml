@@ -10,6 +10,7 @@ defaults:
   - override /trainer: ddp
 tags: [navsim, v1, paper]
 data:
+  n_hist: 3
   image_hw: [352, 640]
   batch_size: 64
   num_workers: 8
@@ -17,4 +18,6 @@ trainer:
   max_epochs: 100
 model:
   pdm_version: v1
-  score_workers: 8
+  score_workers: 1  # PDM scoring processes per rank (fork); raise on machines with spare cores
+memory:
+  queue_len: 3

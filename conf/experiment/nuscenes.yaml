@@ -9,6 +9,7 @@ defaults:
   - override /trainer: ddp
 tags: [nuscenes, paper]
 data:
+  n_hist: 3
   image_hw: [352, 640]
   batch_size: 64
   num_workers: 8
@@ -19,3 +20,5 @@ trainer:
   max_epochs: 100
 optimized_metric: val/NDS
 baselines: []
+memory:
+  queue_len: 3

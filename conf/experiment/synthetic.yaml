@@ -7,6 +7,7 @@ defaults:
   - override /trainer: gpu
 tags: [synthetic, paper]
 data:
+  n_hist: 3
   image_hw: [352, 640]
   batch_size: 64
   num_workers: 8
@@ -15,3 +16,5 @@ data:
     scenes: 400
 trainer:
   max_epochs: 100
+memory:
+  queue_len: 3

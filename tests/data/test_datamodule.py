@@ -80,7 +80,11 @@ def train_order(seed: int, epochs: int = 2) -> list[list[int]]:
     dm = make_dm(seed=seed)
     dm.setup("fit")
     loader = dm.train_dataloader()
-    return [torch.cat([b["sample_index"] for b in loader]).tolist() for _ in range(epochs)]
+    orders = []
+    for epoch in range(epochs):
+        loader.sampler.set_epoch(epoch)  # what Lightning does at every epoch start
+        orders.append(torch.cat([b["sample_index"] for b in loader]).tolist())
+    return orders
 
 
 def test_train_shuffling_is_reproducible_by_seed():

@@ -8,15 +8,11 @@ import nbformat
 from nbclient import NotebookClient
 
 from tests.conftest import ROOT
-from united.train import train
 
 
-def test_inspect_checkpoint_notebook(make_cfg, monkeypatch):
-    cfg = make_cfg("train", ["test=false", "baselines=[]"])
-    train(cfg)
-    ckpt = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+def test_inspect_checkpoint_notebook(trained_run, monkeypatch):
+    ckpt = Path(trained_run[0].paths.output_dir) / "checkpoints" / "last.ckpt"
     monkeypatch.setenv("UNITED_CKPT", str(ckpt))
-    monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(ROOT / "notebooks" / "inspect_checkpoint.ipynb", as_version=4)
     NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
     outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))

@@ -25,7 +25,8 @@ def test_multirun_sweep_writes_summary(tiny_world, tmp_path):
     proc = run_cli(["-m", "diffusion.inference_steps=1,2", "debug=fdr", f"hydra.sweep.dir={sweep_dir}",
                     *tiny_overrides(tiny_world, tmp_path)])
     rows = list(csv.DictReader((sweep_dir / "summary.csv").open()))
-    assert [r["overrides"] for r in rows] == ["diffusion.inference_steps=1", "diffusion.inference_steps=2"]
+    assert [r["diffusion.inference_steps"] for r in rows] == ["1", "2"]
+    assert "debug" not in rows[0]  # only the swept options become columns
     for job, row in enumerate(rows):
         metrics = json.loads((sweep_dir / str(job) / "metrics.json").read_text())
         assert float(row["val/pdms"]) == metrics["val/pdms"]
@@ -38,6 +39,6 @@ def test_ddp_two_cpu_processes(tiny_world, tmp_path):
     """DDP over gloo with 2 processes: training syncs gradients, evaluation splits whole scenes across ranks."""
     out = tmp_path / "ddp"
     run_cli(["trainer=ddp_cpu", "debug=fdr", f"hydra.run.dir={out}", *tiny_overrides(tiny_world, tmp_path),
-             "data.splits={train: train, val: train, test: train}", "trainer.detect_anomaly=false"])
+             "data.splits={train: train, val: train, test: train}"])
     metrics = json.loads((out / "metrics.json").read_text())
     assert 0.0 <= metrics["val/pdms"] <= 1.0 and "val/det/mAP" in metrics

@@ -143,12 +143,12 @@ class ClipDataModule(LightningDataModule):
                           generator=torch.Generator().manual_seed(h.seed + rank), **sampling)
 
     def train_dataloader(self) -> DataLoader:
+        # The order of epoch e is a function of (seed, e) alone (Lightning calls set_epoch), also on one device,
+        # so a run resumed from a checkpoint sees exactly the batches the uninterrupted run would have seen.
         world_size, rank = self._world()
-        dataset = self.train_set
-        if world_size == 1:
-            return self._loader(dataset, batch_size=self.batch_size_per_device, shuffle=True)
-        sampler = DistributedSampler(dataset, num_replicas=world_size, rank=rank, shuffle=True, seed=self.hparams.seed)
-        return self._loader(dataset, batch_size=self.batch_size_per_device, sampler=sampler)
+        sampler = DistributedSampler(self.train_set, num_replicas=world_size, rank=rank, shuffle=True,
+                                     seed=self.hparams.seed)
+        return self._loader(self.train_set, batch_size=self.batch_size_per_device, sampler=sampler)
 
     def _stream_loader(self, dataset: ClipDataset) -> DataLoader:
         world_size, rank = self._world()

@@ -17,15 +17,24 @@ from omegaconf import DictConfig
 log = logging.getLogger(__name__)
 
 
+def _overrides(job_dir: Path) -> dict[str, str]:
+    path = job_dir / ".hydra" / "overrides.yaml"
+    lines = path.read_text().splitlines() if path.exists() else []
+    pairs = [line.lstrip("- ").strip().strip("'\"") for line in lines if line.strip().startswith("-")]
+    return dict(p.split("=", 1) for p in pairs if "=" in p)
+
+
 def collect_runs(sweep_dir: Path) -> list[dict[str, Any]]:
-    """One row per job: its overrides plus its final metrics (jobs without metrics.json are reported as failed)."""
+    """One row per job: the overrides that vary across the sweep, then its final metrics (a job without
+    metrics.json is reported as failed, never dropped)."""
+    jobs = sorted((p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    overrides = [_overrides(job) for job in jobs]
+    keys = sorted({k for o in overrides for k in o})
+    swept = [k for k in keys if len({o.get(k) for o in overrides}) > 1] or keys
     rows = []
-    for job_dir in sorted((p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name)):
-        overrides_file = job_dir / ".hydra" / "overrides.yaml"
-        overrides = overrides_file.read_text().strip().splitlines() if overrides_file.exists() else []
-        row: dict[str, Any] = {"job": int(job_dir.name),
-                               "overrides": " ".join(o.lstrip("- ").strip() for o in overrides)}
-        metrics_file = job_dir / "metrics.json"
+    for job, over in zip(jobs, overrides):
+        row: dict[str, Any] = {"job": int(job.name), **{k: over.get(k) for k in swept}}
+        metrics_file = job / "metrics.json"
         if metrics_file.exists():
             row.update(json.loads(metrics_file.read_text()))
         else:
