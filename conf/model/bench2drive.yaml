@@ -1,9 +1,7 @@
 # Bench2Drive flavour: decoupled path (20 x 1 m) + 3 s trajectory / speed planning, open-loop metrics
 defaults:
-  - navsim
+  - base
   - _self_
 _target_: united.systems.Bench2DriveSystem
-pdm_version: null
-score_workers: null
 net:
   planning_flavour: path_speed

@@ -1,7 +1,5 @@
 # nuScenes flavour: detection, tracking, map, motion, open-loop planning L2 / collision
 defaults:
-  - navsim
+  - base
   - _self_
 _target_: united.systems.NuScenesSystem
-pdm_version: null
-score_workers: null

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from pathlib import Path
@@ -11,6 +12,7 @@ import torch
 
 from tests.conftest import compose_cfg, tiny_overrides
 from tests.fixtures import b2d_fixture, navsim_fixture, nuscenes_fixture
+from united.data.sources import load_pickle
 from united.eval import evaluate
 from united.runtime import DatasetUnavailableError, build_datamodule
 from united.train import train
@@ -49,8 +51,12 @@ def test_report_prints_table_next_to_baselines(make_cfg, capsys):
 
 def test_eval_checkpoint_and_baseline_agent(trained_run, make_cfg):
     ckpt = Path(trained_run[0].paths.output_dir) / "checkpoints" / "last.ckpt"
-    metrics = evaluate(make_cfg("eval", [f"ckpt_path={ckpt}"], out="eval"))
+    eval_cfg = make_cfg("eval", [f"ckpt_path={ckpt}", "submission=true"], out="eval")
+    metrics = evaluate(eval_cfg)
     assert 0.0 <= metrics["val/pdms"] <= 1.0
+    submission = load_pickle(Path(eval_cfg.paths.output_dir) / "submission.pkl")
+    poses = submission["predictions"][0]
+    assert len(poses) > 0 and all(p["poses"].shape == (8, 3) for p in poses.values())
     expert = evaluate(make_cfg("eval", ["agent=expert"], out="expert"))
     stationary = evaluate(make_cfg("eval", ["agent=stationary"], out="stationary"))
     assert 0.0 <= stationary["val/pdms"] <= expert["val/pdms"] <= 1.0
@@ -62,7 +68,8 @@ def test_resume_from_last_is_identical(make_cfg):
     quick = ["test=false", "baselines=[]", "trainer.limit_val_batches=0", "callbacks.model_checkpoint.monitor=null"]
     straight = make_cfg("train", ["trainer.max_epochs=2", *quick], out="straight")
     train(straight)
-    first = make_cfg("train", ["trainer.max_epochs=1", *quick], out="first")
+    first = make_cfg("train", ["trainer.max_epochs=2", *quick, "+callbacks.interrupt._target_="
+                               "tests.helpers.callbacks.StopAfterEpochs", "+callbacks.interrupt.epochs=1"], out="first")
     train(first)
     last = Path(first.paths.output_dir) / "checkpoints" / "last.ckpt"
     resumed = make_cfg("train", ["trainer.max_epochs=2", *quick, f"ckpt_path={last}"], out="resumed")
@@ -71,6 +78,11 @@ def test_resume_from_last_is_identical(make_cfg):
     b = torch.load(Path(resumed.paths.output_dir) / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a), "resumed training diverged from the uninterrupted run"
+    # ... and it really resumed: it logged only the steps after the interruption
+    interrupted_at = torch.load(last, weights_only=True)["global_step"]
+    steps = [int(r["step"]) for r in csv.DictReader((Path(resumed.paths.output_dir) / "csv" / "version_0" /
+                                                    "metrics.csv").open()) if r["step"]]
+    assert interrupted_at > 0 and min(steps) >= interrupted_at
 
 
 def test_nan_loss_stops_with_step_and_term(make_cfg, monkeypatch):
@@ -121,7 +133,7 @@ def test_experiment_fast_dev_run(make_cfg, tiny_world, tmp_path, experiment, dat
     a = tiny_world["anchors"]
     extra += [f"anchors.files.agent={a}/agent.npy", f"anchors.files.map={a}/map.npy"]
     if experiment == "bench2drive":
-        extra += [f"+anchors.files.path={a}/path.npy", f"+anchors.files.traj={a}/traj6.npy"]
+        extra += [f"anchors.files.path={a}/path.npy", f"anchors.files.traj={a}/traj6.npy"]
     else:
         extra += [f"anchors.files.plan={a}/plan.npy"]
     if dataset:
