@@ -28,7 +28,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
         metrics = to_float_dict(trainer.callback_metrics)
         if cfg.get("test") and not trainer.fast_dev_run:
             best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
-            trainer.test(system, datamodule=datamodule, ckpt_path=best or None, weights_only=False)
+            trainer.test(system, datamodule=datamodule, ckpt_path=best or None, weights_only=True)
             metrics.update(to_float_dict(trainer.callback_metrics))
     finally:
         finish_run()
