@@ -155,6 +155,31 @@ def ego_frame_gt(samples: list[FixtureSample]) -> list[BoxSet]:
     return out
 
 
+def noisy_boxes(gts: list[BoxSet], seed: int, drop: float = 0.15, xy_sigma: float = 0.9, size_jitter: float = 0.2,
+                yaw_sigma: float = 0.4, vel_sigma: float = 0.5, n_fp: int = 3, fp_labels: tuple[int, ...] = (0, 5, 1),
+                fp_range: float = 30.0, score_range: tuple[float, float] = (0.0, 1.0)) -> list[BoxSet]:
+    """Predictions from GT: each box dropped with probability ``drop``, the rest jittered (centre ~ N(0, xy_sigma),
+    sizes x U(1 -+ size_jitter), yaw and velocity Gaussian), plus ``n_fp`` car-sized false positives per sample
+    (labels drawn from ``fp_labels``, default car / pedestrian / truck) and uniform random scores. The defaults are
+    the detection case (some boxes beyond 2 m); the draws keep this order so a seed gives the same boxes."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for g in gts:
+        keep = rng.random(len(g)) > drop
+        boxes = g.boxes[keep].copy()
+        boxes[:, :2] += rng.normal(0, xy_sigma, (len(boxes), 2))
+        boxes[:, 3:6] *= rng.uniform(1 - size_jitter, 1 + size_jitter, (len(boxes), 3))
+        boxes[:, 6] += rng.normal(0, yaw_sigma, len(boxes))
+        vel = g.velocity[keep] + rng.normal(0, vel_sigma, (len(boxes), 2))
+        fp = np.column_stack([rng.uniform(-fp_range, fp_range, (n_fp, 2)), np.full(n_fp, 0.8),
+                              np.tile([4.0, 1.8, 1.5], (n_fp, 1)), rng.uniform(-3, 3, n_fp)])
+        labels = np.concatenate([g.labels[keep], rng.choice(fp_labels, n_fp)])
+        fp_vel = rng.normal(0, 1, (n_fp, 2))
+        out.append(BoxSet(np.vstack([boxes, fp]), np.vstack([vel, fp_vel]), labels,
+                          scores=rng.uniform(*score_range, len(labels))))
+    return out
+
+
 def _result_box(s: FixtureSample, box: np.ndarray, vel: np.ndarray) -> dict:
     """Devkit result fields shared by detection and tracking: global translation, [w, l, h], quaternion."""
     g = transform_boxes(box[None], s.ego2global)[0]

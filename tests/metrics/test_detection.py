@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from nusc_fixture import build_samples, ego_frame_gt, write_nuscenes, write_results
+from nusc_fixture import build_samples, ego_frame_gt, noisy_boxes, write_nuscenes, write_results
 from united.data.schema import AGENT_CLASSES
 from united.metrics.detection import BoxSet, nuscenes_detection
 
@@ -12,25 +12,6 @@ def _perfect(gts: list[BoxSet]) -> list[BoxSet]:
     return [BoxSet(g.boxes, g.velocity, g.labels, scores=np.linspace(0.9, 0.5, len(g))) for g in gts]
 
 
-def _noisy(gts: list[BoxSet], seed: int = 0) -> list[BoxSet]:
-    """Jittered GT (some beyond 2 m), a few dropped, plus false positives; distinct random scores."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for g in gts:
-        keep = rng.random(len(g)) > 0.15
-        boxes = g.boxes[keep].copy()
-        boxes[:, :2] += rng.normal(0, 0.9, (len(boxes), 2))
-        boxes[:, 3:6] *= rng.uniform(0.8, 1.2, (len(boxes), 3))
-        boxes[:, 6] += rng.normal(0, 0.4, len(boxes))
-        vel = g.velocity[keep] + rng.normal(0, 0.5, (len(boxes), 2))
-        fp = np.column_stack([rng.uniform(-30, 30, (3, 2)), np.full(3, 0.8), np.tile([4.0, 1.8, 1.5], (3, 1)),
-                              rng.uniform(-3, 3, 3)])
-        labels = np.concatenate([g.labels[keep], rng.choice([CAR, PED, 1], 3)])
-        out.append(BoxSet(np.vstack([boxes, fp]), np.vstack([vel, rng.normal(0, 1, (3, 2))]), labels,
-                          scores=rng.random(len(labels))))
-    return out
-
-
 def test_equals_devkit_detection_eval(tmp_path):
     from nuscenes import NuScenes
     from nuscenes.eval.common.config import config_factory
@@ -39,7 +20,7 @@ def test_equals_devkit_detection_eval(tmp_path):
     samples = build_samples(seed=0)
     write_nuscenes(tmp_path, samples)
     gts = ego_frame_gt(samples)
-    preds = _noisy(gts)
+    preds = noisy_boxes(gts, seed=0)
     write_results(tmp_path / "results.json", samples, preds)
     nusc = NuScenes("v1.0-mini", str(tmp_path), verbose=False)
     official = DetectionEval(nusc, config_factory("detection_cvpr_2019"), str(tmp_path / "results.json"),
@@ -96,7 +77,7 @@ def test_torchmetrics_wrapper_equals_functional_and_drops_duplicates():
     torch.manual_seed(0)
     gts = [BoxSet([[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]], [[1, 0], [0, 1]], [CAR, PED])
            for _ in range(2)]
-    preds = _noisy(gts, seed=2)
+    preds = noisy_boxes(gts, seed=2)
     pad = lambda arrs, w: torch.stack([torch.nn.functional.pad(torch.as_tensor(a, dtype=torch.float64),  # noqa: E731
                                                                (0, 0, 0, 8 - len(a))) for a in arrs])
     def batch(idx):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from nusc_fixture import build_samples, ego_frame_gt, write_nuscenes, write_results
+from nusc_fixture import build_samples, ego_frame_gt, noisy_boxes, write_nuscenes, write_results
 from united.data.schema import AGENT_CLASSES
 from united.metrics.detection import BoxSet
 from united.metrics.tracking import CenterPointTracker, TrackFrame, nuscenes_tracking
@@ -19,19 +19,6 @@ def _track(samples, dets: list[BoxSet]) -> list[BoxSet]:
     return out
 
 
-def _noisy_dets(gts: list[BoxSet], seed: int = 1) -> list[BoxSet]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for g in gts:
-        keep = rng.random(len(g)) > 0.1
-        boxes = g.boxes[keep].copy()
-        boxes[:, :2] += rng.normal(0, 0.6, (len(boxes), 2))
-        fp = np.array([[rng.uniform(-20, 20), rng.uniform(-20, 20), 0.8, 4.5, 1.9, 1.6, 0.0]])
-        out.append(BoxSet(np.vstack([boxes, fp]), np.vstack([g.velocity[keep], [[0, 0]]]),
-                          np.append(g.labels[keep], CAR), scores=rng.uniform(0.2, 1.0, keep.sum() + 1)))
-    return out
-
-
 def _frames(samples, preds, gts):
     return [TrackFrame(s.scene, s.timestamp * 1e-6, s.ego2global, p, g) for s, p, g in zip(samples, preds, gts)]
 
@@ -43,7 +30,9 @@ def test_equals_devkit_tracking_eval(tmp_path):
     samples = build_samples(seed=3, labels=[0, 0, 0, 5, 5, 5, 1, 7])
     write_nuscenes(tmp_path, samples)
     gts = ego_frame_gt(samples)
-    preds = _track(samples, _noisy_dets(gts))
+    dets = noisy_boxes(gts, seed=1, drop=0.1, xy_sigma=0.6, size_jitter=0.0, yaw_sigma=0.0, vel_sigma=0.0, n_fp=1,
+                       fp_labels=(CAR,), fp_range=20.0, score_range=(0.2, 1.0))
+    preds = _track(samples, dets)
     write_results(tmp_path / "tracks.json", samples, preds, tracking=True)
     official = TrackingEval(config_factory("tracking_nips_2019"), str(tmp_path / "tracks.json"), "tiny_val",
                             str(tmp_path / "out"), "v1.0-mini", str(tmp_path), verbose=False).main(render_curves=False)
