@@ -196,3 +196,32 @@ def test_off_mode_batch_change_and_bad_input():
     del q["plan"]
     with pytest.raises(ValueError, match="queries tasks"):
         bank.push(q, a, s, torch.zeros(3), torch.zeros(3), identity(3))
+
+
+def test_shrinking_batch_keeps_the_first_rows_and_growth_clears():
+    """The last partial batch of a streaming split keeps the first B' streams (SceneStreamSampler's layout)."""
+    bank = MemoryBank(C, TOPK, SHAPES, queue_len=3)
+    for i, ts in enumerate([0.0, 0.5]):
+        q, a, s = frame(10.0 * i, batch=3, seed=i)
+        q = {k: v + 1000.0 * torch.arange(3.0)[:, None, None] for k, v in q.items()}  # rows tell apart
+        poses = identity(3).clone()
+        poses[:, 0, 3] = torch.tensor([0.0, 1.0, 2.0], dtype=torch.float64) + ts
+        bank.push(q, a, s, torch.tensor([1.0, 2.0, 3.0]) + i, torch.full((3,), ts, dtype=torch.float64), poses)
+    bank.reset(torch.tensor([False, True, False]))  # row 1 started a new scene: its memory is gone
+    pose_now = identity(3).clone()
+    pose_now[:, 0, 3] = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    now = torch.full((3,), 1.0, dtype=torch.float64)
+    before = bank.read(pose_now, now)
+    after = bank.read(pose_now[:2], now[:2])  # the third stream ran out of scenes
+    assert len(bank) == 2 and after.queries.shape[0] == 2
+    assert after.valid[0, :8].all() and not after.valid[1].any()
+    for name in ("queries", "t_hist", "dk", "valid", "frame_index"):
+        assert torch.equal(getattr(after, name), getattr(before, name)[:2]), name
+    for task in TOPK:
+        assert torch.equal(after.anchors[task], before.anchors[task][:2]), task
+    push(bank, 20.0, 1.0, batch=2)  # streaming goes on with two rows
+    out = bank.read(identity(2), torch.full((2,), 1.5, dtype=torch.float64))
+    assert out.valid[0].all() and out.valid[1].tolist() == [True] * 4 + [False] * 8
+    assert torch.equal(out.slot_queries()[:, 1:], before.slot_queries()[:2, :2])  # older slots shifted by one
+    assert not bank.read(identity(3), torch.zeros(3, dtype=torch.float64)).valid.any()  # growth: new layout
+    assert len(bank) == 0

@@ -106,12 +106,20 @@ class _Frame:
     ego2global: Tensor  # (B, 4, 4) float64
     valid: Tensor  # (B,) bool
 
+    def first_rows(self, n: int) -> "_Frame":
+        """The frame restricted to batch rows [:n]."""
+        return _Frame({k: q[:n] for k, q in self.queries.items()}, {k: a[:n] for k, a in self.anchors.items()},
+                      self.t[:n], self.timestamp[:n], self.ego2global[:n], self.valid[:n])
+
 
 class MemoryBank:
     """Queue of the last ``queue_len`` frames of top-k task queries, per batch element (streaming batches).
 
-    Not an nn.Module: it holds run-time state only, never saved in checkpoints. A change of batch size (a new
-    stream layout, e.g. the last partial batch) clears the bank, since its slots no longer match the streams.
+    Not an nn.Module: it holds run-time state only, never saved in checkpoints. Row b is one stream (one slot of
+    ``SceneStreamSampler``). When the batch shrinks from B to B' < B (the streams that ran out of scenes at the end
+    of a split), the bank keeps rows [:B'] of every stored frame: the sampler orders its slots longest first, so
+    the rows that remain are the first B' slots, continuing the same streams. A larger batch (a new stream
+    layout) clears the bank. A caller with any other layout must start a new bank (or reset every row).
     """
 
     def __init__(
@@ -150,7 +158,12 @@ class MemoryBank:
         return len(self._frames)
 
     def _match_batch(self, batch_size: int) -> None:
-        if self._frames and self._frames[0].t.shape[0] != batch_size:
+        """Shrink: keep the first ``batch_size`` rows (the streams that go on); growth: clear the bank."""
+        if not self._frames or self._frames[0].t.shape[0] == batch_size:
+            return
+        if batch_size < self._frames[0].t.shape[0]:
+            self._frames = deque((f.first_rows(batch_size) for f in self._frames), maxlen=self.queue_len)
+        else:
             self._frames.clear()
 
     def reset(self, mask: Tensor) -> None:
