@@ -78,6 +78,14 @@ def test_decoder_refines_anchors_block_by_block():
     cond = {t: torch.randn(B, C) for t in anchors}
     feats = [torch.randn(B, C, 8, 16)]
     ego2img = torch.eye(4).expand(B, 1, 4, 4)
+    outs, _ = dec(anchors, cond, feats, ego2img, (8, 16))
+    for task in anchors:  # zero-initialised regression branches: every block returns its anchor at first
+        torch.testing.assert_close(outs[-1][task]["anchor"], anchors[task])
+    torch.testing.assert_close(outs[-1]["motion"]["trajs"],
+                               anchors["agent"][:, :, None, None, :2].expand(-1, -1, 6, 12, -1))
+    for heads in dec.heads:  # as after training: non-zero refinements
+        for head in heads.values():
+            nn.init.normal_(head.reg[-1].weight, std=0.1)
     outs, final = dec(anchors, cond, feats, ego2img, (8, 16))
     assert len(outs) == 2 and final.feat.shape == (B, 12, C)
     assert outs[0]["agent"]["logits"].shape == (B, 5, 10) and outs[1]["map"]["logits"].shape == (B, 4, 3)

@@ -80,8 +80,15 @@ class UnifiedDiffusionDecoder(nn.Module):
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
+        """adaLN-Zero blocks, and regression branches that start at zero, so that every head's first prediction
+        is its (noisy) anchor itself: smooth k-means trajectories instead of random per-waypoint offsets."""
         for block in self.blocks:
             block.initialize_weights()
+        regressors = [h.reg for heads in self.heads for h in heads.values()]
+        regressors += [m.reg for m in self.motion or []]
+        for reg in regressors:
+            nn.init.zeros_(reg[-1].weight)
+            nn.init.zeros_(reg[-1].bias)
 
     def embed_anchor(self, task: str, anchor: torch.Tensor) -> torch.Tensor:
         """Metric anchors (B, N, 11) or (B, N, P, 2) -> positional embedding (B, N, C)."""
