@@ -2,11 +2,16 @@
 
 Measures, with torch.inference_mode, warm-up runs and the median of several runs:
   backbone + FPN per frame (all views), one Spatial Deformable Attention call (agent queries), one denoising
-  step (all decoders), and the streaming frame latency of `predict` for 1, 2 and 5 DDIM steps.
-Image features are computed once per frame and reused by every step, so t(n)/t(1) should stay well below the
-paper's ratios (RTX 4090, which re-runs more per step in its measurement).
+  step (all decoders), and the end-to-end frame latency of `model.predict` for 1, 2 and 5 DDIM steps.
+End to end: every timed call is `model.predict(frame, memory)` on the same prepared frame (built before the
+timing; not a scene start) with a full memory queue, so it includes the backbone (image features computed
+once per call, as in real inference), the memory read, every denoising step, ARS and the memory push. The
+1/2/5-step runs are interleaved (one run of each per round, the order rotated every round) so machine load
+affects them alike; the ratios t(2)/t(1), t(5)/t(1) are those of the medians of this one measurement.
+Image features are reused by every step, so t(n)/t(1) should stay well below the paper's ratios (RTX 4090,
+which re-runs more per step in its measurement).
 
-    .venv/bin/python benchmarks/bench_model.py --image-hw 176 320 --repeats 3
+    .venv/bin/python benchmarks/bench_model.py --image-hw 176 320 --repeats 5
 """
 
 from __future__ import annotations
@@ -76,11 +81,37 @@ def median_ms(name: str, fn, warmup: int, repeats: int) -> float:
     return statistics.median(times)
 
 
+def end_to_end_ms(model: UniTeD, frame: dict, memory, steps: tuple[int, ...], warmup: int,
+                  repeats: int) -> dict[int, float]:
+    """Median ms of ``model.predict(frame, memory)`` per number of DDIM steps; rounds interleave the step counts
+    (order rotated each round). The memory queue is full, so each call reads and pushes the same amount."""
+    def one(n: int) -> float:
+        model.diffusion.set_timesteps(n)  # outside the timed region
+        start = time.perf_counter()
+        model.predict(frame, memory)
+        return (time.perf_counter() - start) * 1e3
+
+    for _ in range(warmup):
+        for n in steps:
+            one(n)
+    times: dict[int, list[float]] = {n: [] for n in steps}
+    for r in range(repeats):
+        order = steps[r % len(steps):] + steps[:r % len(steps)]
+        for n in order:
+            times[n].append(one(n))
+        print(f"  end-to-end round {r + 1}: " + ", ".join(f"{n} steps {times[n][-1]:.0f}" for n in steps) + " ms",
+              flush=True)
+    per_round = {n: [t / t1 for t, t1 in zip(times[n], times[steps[0]])] for n in steps[1:]}
+    print("  per-round ratios (median): " + ", ".join(f"t({n})/t({steps[0]}) {statistics.median(r):.2f}"
+                                                      for n, r in per_round.items()), flush=True)
+    return {n: statistics.median(v) for n, v in times.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--image-hw", type=int, nargs=2, default=(352, 640), metavar=("H", "W"))
     parser.add_argument("--warmup", type=int, default=1)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     args = parser.parse_args()
     if args.threads:
@@ -108,7 +139,7 @@ def main() -> None:
         model.diffusion.set_timesteps(2)
         for _ in range(model.queue_len):
             predict_frame()
-        current = make_batch(views, hw, model.queue_len)  # the frame after the queue-filling ones
+        current = make_batch(views, hw, model.queue_len)  # the frame after the queue-filling ones (prepared once)
         readout = memory.read(current["ego2global"][:, -1], current["timestamp"][:, -1])  # full history
         x = {k: model.encode(k, model.anchor(k))[None] for k in model.tasks}
         t = torch.full((1,), model.diffusion.infer_start)
@@ -121,13 +152,11 @@ def main() -> None:
         kp = box_kp(boxes7, q)  # (1, Na, 7 + learnable, 3)
         results[f"spatial attn, {counts['agent']} agent queries x {kp.shape[2]} kp"] = median_ms(
             "spatial attn", lambda: sda(q, kp, feats, frame["ego2img"], hw), args.warmup, args.repeats)
-        for n in (1, 2, 5):
-            model.diffusion.set_timesteps(n)
-            results[n] = median_ms(f"predict {n} steps", predict_frame, args.warmup, args.repeats)
+        results.update(end_to_end_ms(model, current, memory, (1, 2, 5), args.warmup, args.repeats))
 
     print(f"\n| quantity | CPU ms (median of {args.repeats}) |\n|---|---|")
     for name, ms in results.items():
-        label = f"frame latency, {name} step{'s' if name > 1 else ''}" if isinstance(name, int) else name
+        label = f"end-to-end frame latency, {name} step{'s' if name > 1 else ''}" if isinstance(name, int) else name
         print(f"| {label} | {ms:.1f} |")
     print("\n| ratio | ours (CPU) | paper (RTX 4090) |\n|---|---|---|")
     for n in (2, 5):
