@@ -5,7 +5,7 @@ import pytest
 
 from united.data.schema import SchemaError
 from united.metrics.pdm import PDMScenario, PDMScorer
-from united.metrics.pdm.common import WHEEL_BASE, initial_state
+from united.metrics.pdm.common import WHEEL_BASE, StateIndex as S, initial_state
 from united.metrics.pdm.scenes import AgentSpec, RoadSpec, straight_clip
 from united.metrics.pdm.scorer import normalised_progress
 from united.metrics.pdm.simulation import interpolate_trajectory, simulate
@@ -125,6 +125,26 @@ def test_lqr_bicycle_tracks_a_gentle_curve():
     sim = simulate(reference[None], start)[0]
     assert np.linalg.norm(sim[:, :2] - reference[:, :2], axis=-1).max() < 0.3
     assert abs(sim[-1, 3] - speed) < 0.2
+
+
+def test_tracker_starts_with_the_logged_yaw_rate_and_its_steering_angle():
+    speed, radius = 8.0, 30.0
+    omega = speed / radius
+    heading = omega * T
+    arc = np.stack([radius * np.sin(heading), radius * (1 - np.cos(heading)), heading], -1)
+    ego = PDMScenario.from_clip(straight_clip(ego_speed=speed, human=arc, num_history=0)).ego
+    assert ego[S.ANGULAR_VELOCITY] == pytest.approx(omega)
+    assert ego[S.STEERING_ANGLE] == pytest.approx(np.arctan(WHEEL_BASE / radius))
+    # with history (straight before t=0) the rate is the heading change over [-0.5 s, 0.5 s]
+    with_history = PDMScenario.from_clip(straight_clip(ego_speed=speed, human=arc)).ego
+    assert with_history[S.ANGULAR_VELOCITY] == pytest.approx(omega * 0.5 / 1.0)
+    assert initial_state(np.array([0.3, 0.0]), np.zeros(2), yaw_rate=1.0)[S.STEERING_ANGLE] == 0.0  # ~standing
+    # the expert on a tight arc stays on it when the tracker starts steering, not when it starts straight
+    errors = []
+    for start in (ego, initial_state(np.array([speed, 0.0]), np.zeros(2))):
+        reference = interpolate_trajectory(arc, start)
+        errors.append(np.linalg.norm(simulate(reference[None], start)[0, :, :2] - reference[:, :2], axis=-1).max())
+    assert errors[0] < 0.3 < errors[1]
 
 
 def test_tracks_interpolation_and_single_observation_quirk():

@@ -10,7 +10,7 @@ import shapely
 
 from ...data.geometry import relative_pose, rotate_vectors, transform_boxes, transform_points, transform_yaw
 from ...data.schema import AGENT_CLASSES, Clip, Frame, SchemaError
-from .common import DT, HISTORY_S, STATE_DIM, STATIC_CLASSES, StateIndex as S, initial_state
+from .common import DT, HISTORY_S, POSE_DT, STATE_DIM, STATIC_CLASSES, StateIndex as S, initial_state
 
 V1_STEPS = 51  # v1.1 observation covers 0..5 s (TTC looks 0.9 s past the 4 s horizon)
 # Choice (the schema has no lane <-> route ids): a lane polygon is on the route when the route
@@ -70,11 +70,11 @@ class PDMScenario:
                        if _on_route(p, centerline)]
         red, active = _red_lights(frames, times, grid, centerline)
         notes = ["no speed limits in the schema: PDM-Closed targets the 15 m/s fallback",
-                 "ego steering angle and yaw rate at t=0 are 0"]
+                 "ego yaw rate at t=0 from the logged poses (last history frame to the first future pose); steering angle from it"]
         if times[-1] < grid[-1] - 1e-6:
             notes.append(f"tracks end at {times[-1]:.1f} s (navsim v1 caches 5 s)")
         return cls(
-            token=cur.token, ego=initial_state(cur.ego.velocity, cur.ego.acceleration),
+            token=cur.token, ego=initial_state(cur.ego.velocity, cur.ego.acceleration, _logged_yaw_rate(clip)),
             tracks=_interpolate_tracks(frames, times, grid),
             polygons={k: [np.asarray(p, np.float64) for p in v] for k, v in cur.map.polygons.items()},
             route_lanes=route_lanes, centerline=centerline,
@@ -138,6 +138,18 @@ def _red_lights(frames: list[Frame], times: np.ndarray, grid: np.ndarray, center
     frame_of_step = np.clip(np.searchsorted(times, grid + 1e-6, side="right") - 1, 0, len(frames) - 1)
     active = frame_of_step[:, None] == np.asarray(owner, np.int64)[None, :]  # (S, R)
     return polys, active.reshape(len(grid), len(polys))
+
+
+def _logged_yaw_rate(clip: Clip) -> float:
+    """Yaw rate at t=0 [rad/s]: heading change from the last history frame (or t=0) to the first logged future pose
+    (the schema logs no tire angle; nuPlan's metric cache starts the tracker from the measured one)."""
+    t_prev, yaw_prev = 0.0, 0.0
+    if clip.history:
+        prev = clip.history[-1]
+        t_prev = prev.timestamp - clip.current.timestamp
+        yaw_prev = transform_yaw(0.0, _to_current(prev, clip.current))
+    t_next, yaw_next = POSE_DT, clip.current.ego_future.poses[0, 2]  # ego_future poses are 0.5 s apart
+    return float(np.angle(np.exp(1j * (yaw_next - yaw_prev)))) / (t_next - t_prev)
 
 
 def _human_history(clip: Clip) -> np.ndarray:
