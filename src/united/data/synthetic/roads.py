@@ -23,7 +23,10 @@ class RoadConfig:
     lanes_per_direction: tuple[int, int] = (1, 3)
     lane_width: tuple[float, float] = (3.5, 3.9)  # wide enough that a tracked 2.3 m ego keeps ~0.5 m each side
     speed_limits: tuple[float, ...] = (8.33, 11.11, 13.89)  # 30 / 40 / 50 km/h
-    p_intersection: float = 0.4
+    p_intersection: float = 0.5
+    p_curve: float = 0.7  # share of non-junction pieces that are arcs (curves are where constant velocity fails)
+    curve_radius: tuple[float, float] = (25.0, 60.0)
+    curve_angle_deg: tuple[float, float] = (20.0, 90.0)
     p_t_junction: float = 0.35
     p_midblock_crosswalk: float = 0.5
     stub_length: float = 45.0
@@ -171,10 +174,10 @@ class _Builder:
         return self._finish()
 
     def _random_piece(self, pos: np.ndarray, yaw: float) -> np.ndarray:
-        if self.rng.random() < 0.5:
+        if self.rng.random() >= self.cfg.p_curve:
             return pl.straight(pos, yaw, float(self.rng.uniform(25, 70)))
-        radius = float(self.rng.uniform(30, 80))
-        angle = float(self.rng.choice([-1, 1]) * self.rng.uniform(np.radians(20), np.radians(90)))
+        radius = float(self.rng.uniform(*self.cfg.curve_radius))
+        angle = float(self.rng.choice([-1, 1]) * np.radians(self.rng.uniform(*self.cfg.curve_angle_deg)))
         return pl.arc(pos, yaw, radius, angle)
 
     def _try_junction(self, incoming: np.ndarray, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, float] | None:

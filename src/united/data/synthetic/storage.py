@@ -25,7 +25,7 @@ from united.data.synthetic.rigs import RIGS, rig_cameras
 from united.data.synthetic.world import World, WorldConfig, simulate
 
 log = logging.getLogger(__name__)
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # bumped whenever the generator changes what a (settings, seed) pair produces
 CREATE_HINT = "python -m united.data.synthetic --out {root} --scenes 48 --seed 0"
 
 
