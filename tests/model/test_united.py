@@ -237,15 +237,19 @@ def test_streaming_memory_resets_at_scene_start():
     assert per_slot.tolist() == [[True, False, False], [True, True, False]]
 
 
-def test_overfit_one_batch():
-    """Regression paradigm (deterministic inputs) on one sample: the loss falls 10x within 200 AdamW steps."""
-    model = tiny_model(num_views=1, **paradigm_kwargs("unified", "regression", "regression", "off", False))
-    batch = make_batch(B=1, T=1, num_views=1)
+@pytest.mark.parametrize("perception,planning,memory", [("regression", "regression", "off"),
+                                                         ("diffusion", "diffusion", "ttm")])
+def test_overfit_one_batch(perception, planning, memory):
+    """One sample (for diffusion: with its noise level and noise drawn once, as a fixed batch): the loss falls 10x
+    within 200 AdamW steps."""
+    model = tiny_model(num_views=1, **paradigm_kwargs("unified", perception, planning, memory, False))
+    batch = make_batch(B=1, T=1 if memory == "off" else 2, num_views=1)
     opt = torch.optim.AdamW(model.parameters(), lr=5e-3)
     losses = []
     for _ in range(200):
+        torch.manual_seed(0)  # the same t and noise every step
         loss = model(batch)["loss"]
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         opt.zero_grad()
         loss.backward()
         opt.step()
