@@ -125,9 +125,13 @@ class UnifiedDiffusionDecoder(nn.Module):
         return outputs, Tokens(q, pos, torch.ones_like(q[..., 0], dtype=torch.bool))
 
     def _heads(self, heads, i, anchors, qs, poss) -> dict:
+        """Every head refines its anchor in the diffusion space ([-1, 1] per coordinate), where a unit of network
+        output is a comparable step for every task; the refined anchor is returned in metres."""
         out = {}
         for (t, a), q_t, pos_t in zip(anchors.items(), qs, poss):
-            out[t] = heads[t](q_t, pos_t, a)
+            space = NORMALIZER_TASK[t]
+            out[t] = heads[t](q_t, pos_t, self.normalizer.encode(a, space))
+            out[t]["anchor"] = self.normalizer.decode(out[t]["anchor"], space)
             if t == "agent":
                 out["motion"] = self.motion[i](q_t, out[t]["anchor"])
         return out

@@ -1,4 +1,5 @@
-"""Task heads applied after every decoder block; each refines its task's metric anchor (iterative refinement)."""
+"""Task heads applied after every decoder block; each refines its task's anchor (iterative refinement) in the
+diffusion space: anchors come in and go out normalised (the decoder maps them to and from metres)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ class ClassBranch(nn.Module):
 
 
 class DetectionHead(nn.Module):
-    """Agent head: class logits, a residual refinement of the 11-d box anchor, and quality (centerness, yawness)."""
+    """Agent head: class logits, a residual refinement of the normalised 11-d box anchor, and quality (centerness,
+    yawness)."""
 
     def __init__(self, dim: int, num_classes: int, box_dim: int = 11):
         super().__init__()
@@ -37,7 +39,7 @@ class DetectionHead(nn.Module):
         self.quality = mlp(dim, dim, 2)
 
     def forward(self, q: torch.Tensor, pos: torch.Tensor, anchor: torch.Tensor) -> dict[str, torch.Tensor]:
-        """q, pos (B, N, C); anchor (B, N, 11) metric -> logits (B, N, K), anchor (B, N, 11), quality (B, N, 2)."""
+        """q, pos (B, N, C); anchor (B, N, 11) normalised -> logits (B, N, K), anchor (B, N, 11), quality (B, N, 2)."""
         qp = q + pos  # the regression branches see the anchor embedding, the class branch only the feature (SparseDrive)
         return {"logits": self.cls(q), "anchor": anchor + self.reg(qp), "quality": self.quality(qp)}
 
@@ -61,7 +63,7 @@ class MotionHead(nn.Module):
 
 
 class PointSetHead(nn.Module):
-    """Map or planning head: class/score logits and a residual refinement of the (P, 2) point set anchor."""
+    """Map or planning head: class/score logits and a residual refinement of the normalised (P, 2) point set."""
 
     def __init__(self, dim: int, num_classes: int, num_points: int):
         super().__init__()
@@ -69,6 +71,6 @@ class PointSetHead(nn.Module):
         self.reg = mlp(dim, dim, num_points * 2)
 
     def forward(self, q: torch.Tensor, pos: torch.Tensor, anchor: torch.Tensor) -> dict[str, torch.Tensor]:
-        """q, pos (B, N, C); anchor (B, N, P, 2) metric -> logits (B, N, K), anchor (B, N, P, 2)."""
+        """q, pos (B, N, C); anchor (B, N, P, 2) normalised -> logits (B, N, K), anchor (B, N, P, 2)."""
         delta = self.reg(q + pos).unflatten(-1, anchor.shape[-2:])
         return {"logits": self.cls(q), "anchor": anchor + delta}

@@ -35,6 +35,7 @@ PARADIGM_CHOICES = {"layout": ("unified", "separate"), "perception": ("diffusion
                     "planning": ("diffusion", "regression")}
 ARS_KEYS = {"agent": "detection", "map": "map"}  # the planning groups use "planning"
 FRAME_INTERVAL = 0.5  # seconds per waypoint of the planning / speed targets
+EGO_STATUS_SCALE = (10.0, 10.0, 2.0, 2.0)  # vx, vy [m/s], ax, ay [m/s^2]: O(1) inputs for the ego-status MLP
 
 
 def load_anchor(task: str, source) -> torch.Tensor:
@@ -196,7 +197,8 @@ class UniTeD(nn.Module):
         B = t.shape[0]
         zero = torch.zeros_like(t)
         cond = {k: self.t_embedder(t if self.diffused(k) else zero) for k in self.tasks}    # task -> (B, C)
-        plan_extra = (self.command_embed(frame["command"]) + self.ego_embed(frame["ego_status"]))[:, None]
+        ego = frame["ego_status"] / frame["ego_status"].new_tensor(EGO_STATUS_SCALE)
+        plan_extra = (self.command_embed(frame["command"]) + self.ego_embed(ego))[:, None]             # (B, 1, C)
         extra = {k: plan_extra for k in self.plan_tasks}
         memory = self.memory_tokens(readout, t)
         blocks, tokens, context = None, {}, None
