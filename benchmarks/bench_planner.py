@@ -1,0 +1,87 @@
+"""Where a trained checkpoint loses PDMS on the synthetic val split: three planners from the same network.
+
+  default   the model as evaluated (anchors noised to t_start, DDIM, ARS, best-scoring candidate)
+  clean     the same, but denoising starts from the clean anchors (no start noise): how much the noise costs
+  oracle    default candidates, but the one nearest the logged trajectory is taken: how much selection costs
+and, for reference, the nearest clean anchor itself (no network) and the baseline planners.
+
+    .venv/bin/python benchmarks/bench_planner.py logs/train/runs/<run>/checkpoints/last.ckpt
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+import united
+from united.agents import build_agent
+from united.evaluation import PDMStream
+from united.metrics.pdm import score_many
+from united.model.united import yaw_from_waypoints
+from united.runtime import build_datamodule
+
+TERMS = ("score", "nc", "dac", "ttc", "ep", "comfort")
+
+
+def nearest(candidates: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """(B, N, P, 2) candidates, (B, P, 2) logged waypoints -> (B, P, 2) the candidate of least mean distance."""
+    d = (candidates - gt[:, None]).norm(dim=-1).mean(-1)
+    return candidates[torch.arange(len(candidates)), d.argmin(1)]
+
+
+def model_plans(net, datamodule, variant: str) -> dict[int, np.ndarray]:
+    """sample index -> (8, 3) plan, streaming the val split with a carried memory bank."""
+    init_sample = net.diffusion.init_sample
+    if variant == "clean":
+        net.diffusion.init_sample = lambda x, generator=None: x
+    plans, memory, g = {}, None, torch.Generator().manual_seed(0)
+    try:
+        for batch in datamodule.val_dataloader():
+            pred = net.predict(batch, memory=memory, generator=g)
+            memory = pred["memory"]
+            gt = batch["gt_plan"][..., :2]
+            if variant == "oracle":
+                traj = yaw_from_waypoints(nearest(pred["plan"]["candidates"], gt))
+            elif variant == "anchor":
+                traj = yaw_from_waypoints(nearest(net.anchor("plan").expand(len(gt), -1, -1, -1), gt))
+            else:
+                traj = pred["plan"]["traj"]
+            plans.update(zip(batch["sample_index"].tolist(), traj.double().numpy()))
+    finally:
+        net.diffusion.init_sample = init_sample
+    return plans
+
+
+def row(name: str, plans: dict[int, np.ndarray], dataset) -> str:
+    stream = PDMStream()
+    clips = {i: dataset.get_clip(i) for i in sorted(plans)}
+    results = score_many([stream.item(clips[i], plans[i]) for i in clips], "v1")
+    l2 = np.mean([np.linalg.norm(plans[i][:, :2] - clips[i].current.ego_future.poses[:, :2], axis=-1).mean()
+                  for i in clips])
+    cells = [f"{np.mean([getattr(r, k) for r in results]):.3f}" for k in TERMS]
+    return f"| {name} | " + " | ".join(cells) + f" | {l2:.2f} |"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("ckpt")
+    args = parser.parse_args()
+    system, cfg = united.load_checkpoint(args.ckpt)
+    net = system.net.eval()
+    datamodule = build_datamodule(cfg, stage="validate")
+    dataset = datamodule.val_set
+    print(f"{len(dataset)} val clips; NAVSIM v1 PDMS; L2 = mean over the 8 waypoints [m]\n")
+    print("| planner | " + " | ".join(TERMS) + " | L2 |\n|" + "---|" * (len(TERMS) + 2))
+    with torch.no_grad():
+        for variant in ("default", "clean", "oracle", "anchor"):
+            print(row(f"UniTeD {variant}" if variant != "anchor" else "nearest clean anchor (no network)",
+                      model_plans(net, datamodule, variant), dataset), flush=True)
+    for name in ("constant_velocity", "expert"):
+        agent = build_agent(name)
+        print(row(name, {i: agent.plan(dataset.get_clip(i)) for i in range(len(dataset))}, dataset), flush=True)
+
+
+if __name__ == "__main__":
+    main()
