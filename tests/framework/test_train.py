@@ -58,8 +58,12 @@ def test_eval_checkpoint_and_baseline_agent(trained_run, make_cfg):
     poses = submission["predictions"][0]
     assert len(poses) > 0 and all(p["poses"].shape == (8, 3) for p in poses.values())
     expert = evaluate(make_cfg("eval", ["agent=expert"], out="expert"))
+    constant_velocity = evaluate(make_cfg("eval", ["agent=constant_velocity"], out="cv"))
     stationary = evaluate(make_cfg("eval", ["agent=stationary"], out="stationary"))
-    assert 0.0 <= stationary["val/pdms"] <= expert["val/pdms"] <= 1.0
+    # the tiny world's one val scene is a junction turn: constant velocity drives off the road; standing still
+    # outscores the expert there, whose turn fails TTC in 4 of 5 clips under the official intersection rule
+    assert 0.0 <= constant_velocity["val/pdms"] < expert["val/pdms"] <= 1.0 and 0.0 <= stationary["val/pdms"] <= 1.0
+    assert len({expert["val/pdms"], constant_velocity["val/pdms"], stationary["val/pdms"]}) == 3  # really 3 agents
     with pytest.raises(CheckpointMismatchError, match="paradigm"):
         evaluate(make_cfg("eval", [f"ckpt_path={ckpt}", "paradigm=t5_id2"], out="bad"))
 
