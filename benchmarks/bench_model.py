@@ -8,8 +8,8 @@ timing; not a scene start) with a full memory queue, so it includes the backbone
 once per call, as in real inference), the memory read, every denoising step, ARS and the memory push. The
 1/2/5-step runs are interleaved (one run of each per round, the order rotated every round) so machine load
 affects them alike; the ratios t(2)/t(1), t(5)/t(1) are those of the medians of this one measurement.
-Image features are reused by every step, so t(n)/t(1) should stay well below the paper's ratios (RTX 4090,
-which re-runs more per step in its measurement).
+Image features are reused by every step, so an extra step costs only the decoder: t(n)/t(1) falls below the
+paper's ratios (RTX 4090) where the backbone dominates, as at the paper's 640x352 input.
 
     .venv/bin/python benchmarks/bench_model.py --image-hw 176 320 --repeats 5
 """

@@ -1,8 +1,9 @@
 """Where a trained checkpoint loses PDMS on the synthetic val split: three planners from the same network.
 
-  default   the model as evaluated (anchors noised to t_start, DDIM, ARS, best-scoring candidate)
-  clean     the same, but denoising starts from the clean anchors (no start noise): how much the noise costs
-  oracle    default candidates, but the one nearest the logged trajectory is taken: how much selection costs
+  as evaluated     anchors noised to t_start, DDIM, ARS, best-scoring candidate
+  clean start      the same, but denoising starts from the clean anchors: how much the start noise costs
+  oracle selection the candidates as evaluated, but the one nearest the logged trajectory is taken: how much
+                   the score head's choice costs
 and, for reference, the nearest clean anchor itself (no network) and the baseline planners.
 
     .venv/bin/python benchmarks/bench_planner.py logs/train/runs/<run>/checkpoints/last.ckpt
@@ -19,38 +20,42 @@ import united
 from united.agents import build_agent
 from united.evaluation import PDMStream
 from united.metrics.pdm import score_many
+from united.model.matching import nearest_anchor
 from united.model.united import yaw_from_waypoints
 from united.runtime import build_datamodule
 
 TERMS = ("score", "nc", "dac", "ttc", "ep", "comfort")
 
 
-def nearest(candidates: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
-    """(B, N, P, 2) candidates, (B, P, 2) logged waypoints -> (B, P, 2) the candidate of least mean distance."""
-    d = (candidates - gt[:, None]).norm(dim=-1).mean(-1)
-    return candidates[torch.arange(len(candidates)), d.argmin(1)]
+def nearest(candidates: torch.Tensor, batch: dict) -> torch.Tensor:
+    """(B, N, 8, 2) candidates -> (B, 8, 3) the one nearest the logged plan (the training loss's winner rule)."""
+    best = nearest_anchor(candidates, batch["gt_plan"][..., :2], batch["gt_plan_mask"])
+    return yaw_from_waypoints(candidates[torch.arange(len(candidates)), best])
 
 
 def model_plans(net, datamodule, variant: str) -> dict[int, np.ndarray]:
     """sample index -> (8, 3) plan, streaming the val split with a carried memory bank."""
     init_sample = net.diffusion.init_sample
-    if variant == "clean":
+    if variant == "clean start":
         net.diffusion.init_sample = lambda x, generator=None: x
     plans, memory, g = {}, None, torch.Generator().manual_seed(0)
     try:
         for batch in datamodule.val_dataloader():
             pred = net.predict(batch, memory=memory, generator=g)
             memory = pred["memory"]
-            gt = batch["gt_plan"][..., :2]
-            if variant == "oracle":
-                traj = yaw_from_waypoints(nearest(pred["plan"]["candidates"], gt))
-            elif variant == "anchor":
-                traj = yaw_from_waypoints(nearest(net.anchor("plan").expand(len(gt), -1, -1, -1), gt))
-            else:
-                traj = pred["plan"]["traj"]
+            traj = nearest(pred["plan"]["candidates"], batch) if variant == "oracle selection" else pred["plan"]["traj"]
             plans.update(zip(batch["sample_index"].tolist(), traj.double().numpy()))
     finally:
         net.diffusion.init_sample = init_sample
+    return plans
+
+
+def anchor_plans(net, datamodule) -> dict[int, np.ndarray]:
+    """sample index -> (8, 3) the clean planning anchor nearest the logged plan (no network)."""
+    plans = {}
+    for batch in datamodule.val_dataloader():
+        anchors = net.anchor("plan").expand(len(batch["gt_plan"]), -1, -1, -1)
+        plans.update(zip(batch["sample_index"].tolist(), nearest(anchors, batch).double().numpy()))
     return plans
 
 
@@ -75,9 +80,9 @@ def main() -> None:
     print(f"{len(dataset)} val clips; NAVSIM v1 PDMS; L2 = mean over the 8 waypoints [m]\n")
     print("| planner | " + " | ".join(TERMS) + " | L2 |\n|" + "---|" * (len(TERMS) + 2))
     with torch.no_grad():
-        for variant in ("default", "clean", "oracle", "anchor"):
-            print(row(f"UniTeD {variant}" if variant != "anchor" else "nearest clean anchor (no network)",
-                      model_plans(net, datamodule, variant), dataset), flush=True)
+        for variant in ("as evaluated", "clean start", "oracle selection"):
+            print(row(f"UniTeD, {variant}", model_plans(net, datamodule, variant), dataset), flush=True)
+        print(row("nearest clean anchor, no network", anchor_plans(net, datamodule), dataset), flush=True)
     for name in ("constant_velocity", "expert"):
         agent = build_agent(name)
         print(row(name, {i: agent.plan(dataset.get_clip(i)) for i in range(len(dataset))}, dataset), flush=True)

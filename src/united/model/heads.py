@@ -39,7 +39,8 @@ class DetectionHead(nn.Module):
         self.quality = mlp(dim, dim, 2)
 
     def forward(self, q: torch.Tensor, pos: torch.Tensor, anchor: torch.Tensor) -> dict[str, torch.Tensor]:
-        """q, pos (B, N, C); anchor (B, N, 11) normalised -> logits (B, N, K), anchor (B, N, 11), quality (B, N, 2)."""
+        """q, pos (B, N, C); anchor (B, N, 11) normalised -> logits (B, N, K), anchor (B, N, 11), quality
+        (B, N, 2)."""
         qp = q + pos  # the regression branches see the anchor embedding, the class branch only the feature (SparseDrive)
         return {"logits": self.cls(q), "anchor": anchor + self.reg(qp), "quality": self.quality(qp)}
 

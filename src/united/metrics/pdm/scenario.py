@@ -70,7 +70,8 @@ class PDMScenario:
                        if _on_route(p, centerline)]
         red, active = _red_lights(frames, times, grid, centerline)
         notes = ["no speed limits in the schema: PDM-Closed targets the 15 m/s fallback",
-                 "ego yaw rate at t=0 from the logged poses (last history frame to the first future pose); steering angle from it"]
+                 "ego yaw rate at t=0 from the logged poses (last history frame to the first future pose); "
+                 "steering angle from it"]
         if times[-1] < grid[-1] - 1e-6:
             notes.append(f"tracks end at {times[-1]:.1f} s (navsim v1 caches 5 s)")
         return cls(
