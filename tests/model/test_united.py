@@ -11,6 +11,7 @@ import torch
 
 from united.model import UniTeD
 from united.model.presets import get_preset
+from united.model.united import EGO_STATUS_SCALE
 
 V, H, W = 2, 32, 64
 
@@ -273,3 +274,17 @@ def test_bad_options_are_rejected():
         tiny_model(paradigm={"layout": "stacked"})
     with pytest.raises(ValueError, match="planning_flavour"):
         UniTeD.from_preset("cpu", anchors=make_anchors(COUNTS), planning_flavour="speed", **TINY)
+
+
+def test_ego_speed_moves_the_planning_queries_comparably_to_the_command():
+    """At initialisation, 0 -> 10 m/s must shift the planning queries by a sizeable fraction of what a command change
+    does. A Linear-ReLU-Linear encoder gave 6-9 % (seeds 0-2), and the trained score head then ignored the speed and
+    picked the stationary anchor at every speed; the LayerNorm encoder gives 28-45 %."""
+    model = tiny_model()
+    ego = torch.tensor([[0.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, 0.0]]) / torch.tensor(EGO_STATUS_SCALE)
+    with torch.no_grad():
+        e = model.ego_embed(ego)
+        c = model.command_embed.weight
+    d_speed = (e[1] - e[0]).pow(2).mean().sqrt()
+    d_command = (c[0] - c[1]).pow(2).mean().sqrt()
+    assert d_speed > 0.2 * d_command, (float(d_speed), float(d_command))

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from united.model.backbone import ImageBackbone
-from united.model.blocks import Tokens
+from united.model.blocks import Tokens, mlp
 from united.model.decoder import NORMALIZER_TASK, PERCEPTION_TASKS, UnifiedDiffusionDecoder
 from united.model.diffusion import TruncatedDiffusion
 from united.model.embedding import TimestepEmbedder
@@ -88,7 +88,10 @@ class UniTeD(nn.Module):
         self.normalizer = self._build(normalizer, AnchorNormalizer)
         self.t_embedder = TimestepEmbedder(dim)
         self.command_embed = nn.Embedding(4, dim)  # Command: left, straight, right, unknown
-        self.ego_embed = nn.Sequential(nn.Linear(4, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
+        # LayerNorm inside (SparseDrive's linear_relu_ln): without it the speed moved the planning query ~10x less
+        # than the command did, and selection collapsed to the class prior (the stationary anchor) under the
+        # regression loss that shares the query (measured; see README "Planning score head")
+        self.ego_embed = mlp(4, dim, dim)
 
         memory = {"mode": "ttm", "queue_len": 3, **(memory or {})}
         self.memory_mode, self.queue_len = memory["mode"], memory["queue_len"]
