@@ -39,7 +39,8 @@ def tiny_overrides(world: dict[str, Path], tmp_path: Path) -> list[str]:
         "data.batch_size=2", "data.num_workers=0",
         f"anchors.files.agent={a}/agent.npy", f"anchors.files.map={a}/map.npy", f"anchors.files.plan={a}/plan.npy",
         "model.scheduler.warmup_steps=1",
-        "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=2",
+        "trainer.max_epochs=1", "trainer.check_val_every_n_epoch=1", "trainer.limit_train_batches=2",
+        "trainer.limit_val_batches=2",
         "trainer.limit_test_batches=2", "trainer.enable_model_summary=false",
         f"paths.log_dir={tmp_path / 'logs'}",
     ]

@@ -5,7 +5,7 @@ prepare:
   _target_: united.data.synthetic.ensure_synthetic
   _partial_: true
   root: ${data.source.root}
-  scenes: 48
+  scenes: 120  # 96 train / 12 val / 12 test scenes: 1056 training clips, 132 for validation
   seed: 0
   rig: nuscenes6
   frames: 20
@@ -15,13 +15,13 @@ source:
   _target_: united.data.synthetic.SyntheticSource
   _partial_: true
   root: ${paths.data_dir}/synthetic/${data.prepare.rig}_${data.image_hw.0}x${data.image_hw.1}_n${data.prepare.scenes}_s${data.prepare.seed}
-batch_size: 4
+batch_size: 8
 num_workers: 2
 pin_memory: false
 # history frames per clip (the paper experiments use 3; the CPU default 1 to fit 15 minutes)
 n_hist: 1
 n_future: 8
-image_hw: [96, 192]
+image_hw: [64, 128]  # CPU size: a step of batch 8 costs here about what batch 4 did at 96x192
 # map GT range (x_min, x_max, y_min, y_max) in the ego frame, metres: 60 x 30 m as MapTR's roi
 bev_range: [-30.0, 30.0, -15.0, 15.0]
 perception_range: [-50.0, 50.0, -50.0, 50.0]

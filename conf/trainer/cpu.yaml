@@ -2,7 +2,10 @@ defaults:
   - default
 accelerator: cpu
 devices: 1
-# the CPU default: 2 epochs of the synthetic world (~9 minutes on 2 idle cores); the wall-time cap keeps
-# `python -m united.train` (generation + training + evaluation + baselines) within 15 minutes on slower machines
-max_epochs: 2
+# the CPU default: 3 epochs of the synthetic world (~9.5 minutes of training on 2 idle cores), validated once at
+# the end (a validation pass of the 132 val clips costs ~45 s); the wall-time cap keeps `python -m united.train`
+# (generation + training + evaluation + baselines) within 15 minutes on slower machines, and validation then runs
+# right after the capped fit
+max_epochs: 3
+check_val_every_n_epoch: 3
 max_time: "00:00:11:00"

@@ -25,6 +25,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
     trainer = build_trainer(cfg)
     try:
         trainer.fit(system, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        if not trainer.fast_dev_run and not any(k.startswith("val/") for k in trainer.callback_metrics):
+            # validation was scheduled after the epoch where trainer.max_time stopped fitting: run it now
+            trainer.validate(system, datamodule=datamodule)
         metrics = to_float_dict(trainer.callback_metrics)
         if cfg.get("test") and not trainer.fast_dev_run:
             best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""

@@ -9,7 +9,7 @@ PRESETS: dict[str, dict] = {
     # tiny CPU model for tests and smoke runs
     "cpu": {
         "backbone": {"name": "resnet18", "pretrained": False, "out_indices": (2, 3, 4), "num_levels": 3},
-        "dim": 64, "num_blocks": 2, "num_heads": 4, "num_views": 6, "num_levels": 3, "image_hw": (96, 192),
+        "dim": 64, "num_blocks": 2, "num_heads": 4, "num_views": 6, "num_levels": 3, "image_hw": (64, 128),
         "decoder": {"ffn_ratio": 2.0, "num_freqs": 4, "num_learnable_pts": 2},
         "memory": {"mode": "ttm", "queue_len": 3, "topk": {"agent": 16, "map": 8, "plan": 4, "path": 4, "traj": 4}},
         "anchor_counts": {"agent": 48, "map": 24, "plan": 16, "path": 8, "traj": 8},
