@@ -2,8 +2,8 @@ defaults:
   - default
 accelerator: cpu
 devices: 1
-# the CPU default: 3 epochs of the synthetic world (~9.5 minutes of training on 2 idle cores), validated once at
-# the end (a validation pass of the 132 val clips costs ~45 s); the wall-time cap keeps `python -m united.train`
+# the CPU default: 3 epochs of the synthetic world (~10 minutes of training on 2 idle cores), validated once at
+# the end (a validation pass of the 132 val clips takes ~40 s; progress bars of a run of this default); the wall-time cap keeps `python -m united.train`
 # (generation + training + evaluation + baselines) within 15 minutes on slower machines, and validation then runs
 # right after the capped fit
 max_epochs: 3

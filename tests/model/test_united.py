@@ -278,8 +278,8 @@ def test_bad_options_are_rejected():
 
 def test_ego_speed_moves_the_planning_queries_comparably_to_the_command():
     """At initialisation, 0 -> 10 m/s must shift the planning queries by a sizeable fraction of what a command change
-    does. A Linear-ReLU-Linear encoder gave 6-9 % (seeds 0-2), and the trained score head then ignored the speed and
-    picked the stationary anchor at every speed; the LayerNorm encoder gives 28-45 %."""
+    does. A Linear-ReLU-Linear encoder fails this, and the score head trained with it ignored the speed and picked
+    the stationary anchor at every speed."""
     model = tiny_model()
     ego = torch.tensor([[0.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, 0.0]]) / torch.tensor(EGO_STATUS_SCALE)
     with torch.no_grad():

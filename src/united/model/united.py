@@ -88,9 +88,9 @@ class UniTeD(nn.Module):
         self.normalizer = self._build(normalizer, AnchorNormalizer)
         self.t_embedder = TimestepEmbedder(dim)
         self.command_embed = nn.Embedding(4, dim)  # Command: left, straight, right, unknown
-        # LayerNorm inside (SparseDrive's linear_relu_ln): without it a speed change moved the planning queries a
-        # tenth as much as a command change, and under the regression loss that shares them the score head kept
-        # the class prior (the stationary anchor at every speed; measured, README "Results on the synthetic world")
+        # LayerNorm inside (SparseDrive's linear_relu_ln): without it a speed change moved the planning queries far
+        # less than a command change, and under the regression loss that shares them the score head kept the class
+        # prior (the stationary anchor at every speed; README "Results on the synthetic world")
         self.ego_embed = mlp(4, dim, dim)
 
         memory = {"mode": "ttm", "queue_len": 3, **(memory or {})}
