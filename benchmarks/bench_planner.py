@@ -4,7 +4,10 @@
   clean start      the same, but denoising starts from the clean anchors: how much the start noise costs
   oracle selection the candidates as evaluated, but the one nearest the logged trajectory is taken: how much
                    the score head's choice costs
-and, for reference, the nearest clean anchor itself (no network) and the baseline planners.
+and, for reference, the nearest clean anchor itself (no network), the logged (x, y) with the heading derived from
+the waypoints as the model's is (what that rule costs a perfect planner), and the baseline planners. The
+roughness column is the mean |second difference| of the waypoints (ego origin first) in metres: the logged
+trajectories are smooth (~0.1 m); jagged denoiser outputs cost comfort and drivable area.
 
     .venv/bin/python benchmarks/bench_planner.py logs/train/runs/<run>/checkpoints/last.ckpt
 """
@@ -59,6 +62,12 @@ def anchor_plans(net, datamodule) -> dict[int, np.ndarray]:
     return plans
 
 
+def roughness(plan: np.ndarray) -> float:
+    """Mean |second difference| [m] of the (x, y) waypoints with the ego origin prepended."""
+    xy = np.vstack([np.zeros((1, 2)), plan[:, :2]])
+    return float(np.abs(np.diff(xy, n=2, axis=0)).mean())
+
+
 def row(name: str, plans: dict[int, np.ndarray], dataset) -> str:
     stream = PDMStream()
     clips = {i: dataset.get_clip(i) for i in sorted(plans)}
@@ -66,7 +75,8 @@ def row(name: str, plans: dict[int, np.ndarray], dataset) -> str:
     l2 = np.mean([np.linalg.norm(plans[i][:, :2] - clips[i].current.ego_future.poses[:, :2], axis=-1).mean()
                   for i in clips])
     cells = [f"{np.mean([getattr(r, k) for r in results]):.3f}" for k in TERMS]
-    return f"| {name} | " + " | ".join(cells) + f" | {l2:.2f} |"
+    rough = np.mean([roughness(plans[i]) for i in clips])
+    return f"| {name} | " + " | ".join(cells) + f" | {l2:.2f} | {rough:.2f} |"
 
 
 def main() -> None:
@@ -77,12 +87,16 @@ def main() -> None:
     net = system.net.eval()
     datamodule = build_datamodule(cfg, stage="validate")
     dataset = datamodule.val_set
-    print(f"{len(dataset)} val clips; NAVSIM v1 PDMS; L2 = mean over the 8 waypoints [m]\n")
-    print("| planner | " + " | ".join(TERMS) + " | L2 |\n|" + "---|" * (len(TERMS) + 2))
+    print(f"{len(dataset)} val clips; NAVSIM v1 PDMS; L2 = mean over the 8 waypoints [m]; roughness [m]\n")
+    print("| planner | " + " | ".join(TERMS) + " | L2 | roughness |\n|" + "---|" * (len(TERMS) + 3))
     with torch.no_grad():
         for variant in ("as evaluated", "clean start", "oracle selection"):
             print(row(f"UniTeD, {variant}", model_plans(net, datamodule, variant), dataset), flush=True)
         print(row("nearest clean anchor, no network", anchor_plans(net, datamodule), dataset), flush=True)
+    expert = build_agent("expert")
+    logged = {i: expert.plan(dataset.get_clip(i)) for i in range(len(dataset))}
+    derived = {i: yaw_from_waypoints(torch.as_tensor(p[None, :, :2]))[0].numpy() for i, p in logged.items()}
+    print(row("logged (x, y), heading from the waypoints", derived, dataset), flush=True)
     for name in ("constant_velocity", "expert"):
         agent = build_agent(name)
         print(row(name, {i: agent.plan(dataset.get_clip(i)) for i in range(len(dataset))}, dataset), flush=True)
