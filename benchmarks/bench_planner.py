@@ -93,13 +93,13 @@ def main() -> None:
         for variant in ("as evaluated", "clean start", "oracle selection"):
             print(row(f"UniTeD, {variant}", model_plans(net, datamodule, variant), dataset), flush=True)
         print(row("nearest clean anchor, no network", anchor_plans(net, datamodule), dataset), flush=True)
-    expert = build_agent("expert")
-    logged = {i: expert.plan(dataset.get_clip(i)) for i in range(len(dataset))}
-    derived = {i: yaw_from_waypoints(torch.as_tensor(p[None, :, :2]))[0].numpy() for i, p in logged.items()}
+    baselines = {name: {i: build_agent(name).plan(dataset.get_clip(i)) for i in range(len(dataset))}
+                 for name in ("constant_velocity", "expert")}
+    derived = {i: yaw_from_waypoints(torch.as_tensor(p[None, :, :2]))[0].numpy()
+               for i, p in baselines["expert"].items()}
     print(row("logged (x, y), heading from the waypoints", derived, dataset), flush=True)
-    for name in ("constant_velocity", "expert"):
-        agent = build_agent(name)
-        print(row(name, {i: agent.plan(dataset.get_clip(i)) for i in range(len(dataset))}, dataset), flush=True)
+    for name, plans in baselines.items():
+        print(row(name, plans, dataset), flush=True)
 
 
 if __name__ == "__main__":

@@ -2,10 +2,10 @@ defaults:
   - default
 accelerator: cpu
 devices: 1
-# the CPU default: 3 epochs of the synthetic world (~10 minutes of training on 2 idle cores), validated once at
-# the end (a validation pass of the 132 val clips takes ~40 s; progress bars of a run of this default); the wall-time cap keeps `python -m united.train`
-# (generation + training + evaluation + baselines) within 15 minutes on slower machines, and validation then runs
-# right after the capped fit
+# the CPU default: 3 epochs of the synthetic world (~10 minutes of training on 2 idle cores, by the progress bars of
+# a default run), validated once at the end (~40 s for the 132 val clips); the wall-time cap keeps
+# `python -m united.train` (generation + training + evaluation + baselines) within 15 minutes on slower machines,
+# and train.py then validates right after the capped fit
 max_epochs: 3
 check_val_every_n_epoch: 3
 max_time: "00:00:11:00"
