@@ -96,3 +96,21 @@ def test_decoder_refines_anchors_block_by_block():
     loss = outs[1]["plan"]["anchor"].sum()
     loss.backward()
     assert all(p.grad is None for p in dec.heads[0].parameters())  # detached between blocks
+
+
+def test_first_block_refines_the_given_references():
+    """references replace the input anchors as the first block's base; the queries still embed the input anchors."""
+    torch.manual_seed(0)
+    dec = UnifiedDiffusionDecoder({"plan": 8}, AnchorNormalizer(), dim=C, num_blocks=2, num_heads=4, num_views=1,
+                                  num_levels=1, temporal=False, num_freqs=2)
+    B = 2
+    noisy, clean = torch.randn(B, 3, 8, 2), torch.randn(B, 3, 8, 2)
+    args = ({"plan": torch.randn(B, C)}, [torch.randn(B, C, 8, 16)], torch.eye(4).expand(B, 1, 4, 4), (8, 16))
+    outs, _ = dec({"plan": noisy}, *args, references={"plan": clean})
+    torch.testing.assert_close(outs[0]["plan"]["anchor"], clean)  # zero-initialised heads: the reference itself
+    nn.init.normal_(dec.heads[0]["plan"].reg[-1].weight, std=0.1)
+    with_refs, _ = dec({"plan": noisy}, *args, references={"plan": clean})
+    without, _ = dec({"plan": noisy}, *args)
+    base_delta = with_refs[0]["plan"]["anchor"] - clean
+    torch.testing.assert_close(base_delta, without[0]["plan"]["anchor"] - noisy, rtol=1e-4, atol=1e-4)
+    assert not torch.allclose(base_delta, torch.zeros_like(base_delta))

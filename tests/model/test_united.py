@@ -11,7 +11,7 @@ import torch
 
 from united.model import UniTeD
 from united.model.presets import get_preset
-from united.model.united import EGO_STATUS_SCALE
+from united.model.united import EGO_STATUS_SCALE, yaw_from_waypoints
 
 V, H, W = 2, 32, 64
 
@@ -225,6 +225,30 @@ def test_regression_paradigm_single_pass_at_t0():
     torch.testing.assert_close(out["plan"]["candidates"], again["plan"]["candidates"])
 
 
+@pytest.mark.parametrize("refine_from", ["anchor", "sample"])
+def test_first_block_refines_the_clean_anchor_or_the_noisy_sample(refine_from):
+    """Zero-initialised heads return their base: the clean plan anchors ("anchor") or the noisy x_t ("sample")."""
+    model = tiny_model(refine_from=refine_from).eval()
+    out = model.predict(make_batch(), generator=torch.Generator().manual_seed(0))
+    cand = out["intermediates"][0]["candidates"]
+    prior = model.decode("plan", model.encode("plan", model.anchor("plan"))).expand_as(cand)  # clamped to the range
+    if refine_from == "anchor":
+        torch.testing.assert_close(cand, prior)
+    else:
+        assert (cand - prior).abs().amax() > 0.1  # x_t at t = 8: the prior plus visible noise
+
+
+def test_yaw_is_the_tangent_on_an_arc_and_held_when_stopped():
+    theta = torch.arange(1, 9) * 0.15  # waypoints on a 20 m circle, equal arcs: the tangent yaw is theta itself
+    arc = torch.stack([20 * theta.sin(), 20 * (1 - theta.cos())], dim=-1)
+    yaw = yaw_from_waypoints(arc)[:, 2]
+    torch.testing.assert_close(yaw[:-1], theta[:-1])
+    torch.testing.assert_close(yaw[-1], theta[-1] - 0.075)  # the last waypoint: its chord's direction
+    stop = torch.tensor([[1.0, 0.0], [2.0, 1.0]] + [[3.0, 2.0]] * 6)
+    torch.testing.assert_close(yaw_from_waypoints(stop)[:, 2], torch.tensor([math.pi / 8] + [math.pi / 4] * 7))
+    assert yaw_from_waypoints(torch.zeros(2, 8, 2))[..., 2].abs().max() == 0  # never moved: the ego heading
+
+
 def test_streaming_memory_resets_at_scene_start():
     model = tiny_model().eval()
     batch = make_batch(B=2, T=1)
@@ -274,6 +298,8 @@ def test_bad_options_are_rejected():
         tiny_model(paradigm={"layout": "stacked"})
     with pytest.raises(ValueError, match="planning_flavour"):
         UniTeD.from_preset("cpu", anchors=make_anchors(COUNTS), planning_flavour="speed", **TINY)
+    with pytest.raises(ValueError, match="refine_from"):
+        tiny_model(refine_from="noise")
 
 
 def test_ego_speed_moves_the_planning_queries_comparably_to_the_command():

@@ -98,11 +98,15 @@ class UnifiedDiffusionDecoder(nn.Module):
     def forward(self, anchors: dict[str, torch.Tensor], cond: dict[str, torch.Tensor],
                 features: list[torch.Tensor], ego2img: torch.Tensor, image_hw: tuple[int, int],
                 query_extra: dict[str, torch.Tensor] | None = None, memory: Tokens | None = None,
-                context: Tokens | None = None) -> tuple[list[dict], Tokens]:
+                context: Tokens | None = None, references: dict[str, torch.Tensor] | None = None
+                ) -> tuple[list[dict], Tokens]:
         """anchors: task -> metric (B, N_t, ...) noisy (or clean) anchors; cond: task -> C_k (B, C);
-        query_extra: task -> (B, N_t or 1, C) added to the initial queries (command / ego status for planning).
-        Returns one dict of head outputs per block and the final query tokens (feat, pos, valid) (B, N, C)."""
+        query_extra: task -> (B, N_t or 1, C) added to the initial queries (command / ego status for planning);
+        references: task -> metric anchors the first block's heads refine (default: `anchors`; later blocks refine
+        the previous block's output). Returns one dict of head outputs per block and the final query tokens
+        (feat, pos, valid) (B, N, C)."""
         query_extra = query_extra or {}
+        references = {t: (references or {}).get(t, a) for t, a in anchors.items()}
         sizes = [a.shape[1] for a in anchors.values()]
         q = torch.cat([self.embed_anchor(t, a) + self.task_embed.weight[i] + query_extra.get(t, 0.0)
                        for i, (t, a) in enumerate(anchors.items())], dim=1)                      # (B, N, C)
@@ -118,14 +122,14 @@ class UnifiedDiffusionDecoder(nn.Module):
                                   for h_t, k in zip(h.split(sizes, dim=1), kps)], dim=1)
 
             q = block(q, c, pos, sample, memory, context)                                       # (B, N, C)
-            out = self._heads(heads, i, anchors, q.split(sizes, dim=1), pos.split(sizes, dim=1))
+            out = self._heads(heads, i, references, q.split(sizes, dim=1), pos.split(sizes, dim=1))
             outputs.append(out)
-            anchors = {t: out[t]["anchor"].detach() for t in anchors}  # next block's anchors
+            anchors = references = {t: out[t]["anchor"].detach() for t in anchors}  # next block's anchors
         pos = torch.cat([self.embed_anchor(t, a) for t, a in anchors.items()], dim=1)
         return outputs, Tokens(q, pos, torch.ones_like(q[..., 0], dtype=torch.bool))
 
     def _heads(self, heads, i, anchors, qs, poss) -> dict:
-        """Every head refines its anchor in the diffusion space ([-1, 1] per coordinate), where a unit of network
+        """Every head refines its reference anchor in the diffusion space ([-1, 1] per coordinate), where a unit of network
         output is a comparable step for every task; the refined anchor is returned in metres."""
         out = {}
         for (t, a), q_t, pos_t in zip(anchors.items(), qs, poss):

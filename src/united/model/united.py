@@ -8,6 +8,10 @@ Choices where the paper is silent (one line each):
 - predict() is streaming-only: it processes the current frame; history comes from the carried MemoryBank.
 - In the separate layout both decoders run at every denoising step (planning attends to the fresh perception).
 - Memory t of a predicted frame is the last denoising level; TTM's t_cur is the sample's diffusion level.
+- refine_from="anchor" (default): the first block's heads add their offsets to each query's clean anchor, and the
+  noisy sample x_t enters through the query embedding and the keypoints. DiffusionDrive adds them to x_t itself
+  ("sample"); then the heads must learn to cancel the noise waypoint by waypoint, and within the CPU budget the
+  trajectories stayed jagged (README "Planner diagnosis").
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from united.model.temporal import MemoryBank, TemporalTransition
 FLAVOURS = {"trajectory": {"plan": "plan"}, "path_speed": {"path": "path", "traj": "plan"}}  # group -> target
 PARADIGM_CHOICES = {"layout": ("unified", "separate"), "perception": ("diffusion", "regression"),
                     "planning": ("diffusion", "regression")}
+REFINE_CHOICES = ("anchor", "sample")  # what the first decoder block's heads refine (module docstring)
 ARS_KEYS = {"agent": "detection", "map": "map"}  # the planning groups use "planning"
 FRAME_INTERVAL = 0.5  # seconds per waypoint of the planning / speed targets
 EGO_STATUS_SCALE = (10.0, 10.0, 2.0, 2.0)  # vx, vy [m/s], ax, ay [m/s^2]: O(1) inputs for the ego-status MLP
@@ -50,10 +55,19 @@ def load_anchor(task: str, source) -> torch.Tensor:
 
 
 def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
-    """(..., P, 2) waypoints from the ego origin -> (..., P, 3) x, y, yaw along the direction of travel."""
-    prev = torch.cat([torch.zeros_like(points[..., :1, :]), points[..., :-1, :]], dim=-2)
-    d = points - prev
-    return torch.cat([points, torch.atan2(d[..., 1], d[..., 0]).unsqueeze(-1)], dim=-1)
+    """(..., P, 2) waypoints from the ego origin -> (..., P, 3) x, y, yaw: the tangent at each waypoint, i.e. the
+    mean of its two adjacent unit chords (exact on a circular arc; the last waypoint uses its own chord). Where the
+    trajectory does not move, the previous yaw is kept (0, the ego heading, before the first move)."""
+    q = torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)           # (..., P + 1, 2)
+    chord = q[..., 1:, :] - q[..., :-1, :]                                          # (..., P, 2) k-1 -> k
+    unit = chord / chord.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    tangent = unit + torch.cat([unit[..., 1:, :], unit[..., -1:, :]], dim=-2)       # (..., P, 2)
+    moving = tangent.norm(dim=-1) > 1e-6
+    yaw = torch.atan2(tangent[..., 1], tangent[..., 0])
+    index = torch.arange(1, yaw.shape[-1] + 1, device=yaw.device)
+    last_moving = torch.where(moving, index, 0).cummax(dim=-1).values                # 0: not moved yet
+    yaw = torch.cat([torch.zeros_like(yaw[..., :1]), yaw], dim=-1).gather(-1, last_moving)
+    return torch.cat([points, yaw.unsqueeze(-1)], dim=-1)
 
 
 class UniTeD(nn.Module):
@@ -69,15 +83,20 @@ class UniTeD(nn.Module):
         memory: {"mode": off|raw|ttm, "queue_len": n, "topk": task -> k}; ars: {"enabled", "detection", "map",
             "motion", "planning"} thresholds tau. decoder: extra UnifiedDiffusionDecoder kwargs.
         loss_weights: overrides of losses.DEFAULT_WEIGHTS.
+        refine_from: "anchor" | "sample": the first block refines each query's clean anchor or the noisy x_t.
     """
 
     def __init__(self, anchors: dict, planning_flavour: str = "trajectory", backbone=None, diffusion=None,
                  normalizer=None, dim: int = 256, num_blocks: int = 6, num_heads: int = 8, num_views: int = 6,
                  num_levels: int = 4, image_hw=(352, 640), paradigm: dict | None = None, memory: dict | None = None,
-                 ars: dict | None = None, decoder: dict | None = None, loss_weights: dict | None = None):
+                 ars: dict | None = None, decoder: dict | None = None, loss_weights: dict | None = None,
+                 refine_from: str = "anchor"):
         super().__init__()
         if planning_flavour not in FLAVOURS:
             raise ValueError(f"planning_flavour={planning_flavour!r}; choose one of {sorted(FLAVOURS)}")
+        if refine_from not in REFINE_CHOICES:
+            raise ValueError(f"refine_from={refine_from!r}; choose one of {REFINE_CHOICES}")
+        self.refine_from = refine_from
         self.plan_tasks = tuple(FLAVOURS[planning_flavour])
         self.tasks = PERCEPTION_TASKS + self.plan_tasks
         self.paradigm = self._check_paradigm(paradigm or {})
@@ -207,8 +226,10 @@ class UniTeD(nn.Module):
         blocks, tokens, context = None, {}, None
         for dec in self.decoders:
             anchors = {k: self.decode(k, x[k]) for k in dec.tasks}
+            refs = ({k: self.decode(k, self.encode(k, self.anchor(k))).expand_as(anchors[k]) for k in dec.tasks}
+                    if self.refine_from == "anchor" else None)
             outs, final = dec(anchors, cond, frame["features"], frame["ego2img"], self.image_hw, extra, memory,
-                              context)
+                              context, refs)
             blocks = outs if blocks is None else [{**a, **b} for a, b in zip(blocks, outs)]
             sizes = [x[k].shape[1] for k in dec.tasks]
             tokens.update(zip(dec.tasks, final.feat.split(sizes, dim=1)))
