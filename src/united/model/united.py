@@ -11,7 +11,7 @@ Choices where the paper is silent (one line each):
 - refine_from="anchor" (default): the first block's heads add their offsets to each query's clean anchor, and the
   noisy sample x_t enters through the query embedding and the keypoints. DiffusionDrive adds them to x_t itself
   ("sample"); then the heads must learn to cancel the noise waypoint by waypoint, and within the CPU budget the
-  trajectories stayed jagged (README "Planner diagnosis").
+  trajectories stayed jagged (benchmarks/README.md, "Planner diagnosis").
 """
 
 from __future__ import annotations
