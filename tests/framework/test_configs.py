@@ -47,9 +47,10 @@ def test_unknown_experiment_lists_the_choices(tmp_path):
 
 
 def test_sweep_keys_reach_the_network(tiny_world, make_cfg):
-    cfg = make_cfg("train", ["ars.planning=0.2", "diffusion.inference_steps=5", "memory=raw"])
+    cfg = make_cfg("train", ["ars.planning=0.2", "diffusion.inference_steps=5", "memory=raw",
+                             "model.net.refine_from=sample"])
     net = hydra.utils.instantiate(cfg.model.net)
     assert net.ars.thresholds["plan"] == pytest.approx(0.2) and net.ars.thresholds["agent"] == pytest.approx(0.3)
-    assert net.diffusion.timesteps == [16, 12, 8, 4, 0] and net.memory_mode == "raw"
+    assert net.diffusion.timesteps == [16, 12, 8, 4, 0] and net.memory_mode == "raw" and net.refine_from == "sample"
     off = hydra.utils.instantiate(make_cfg("train", ["ars=off"]).model.net)
     assert set(off.ars.thresholds.values()) == {0.0}

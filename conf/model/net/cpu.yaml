@@ -11,3 +11,5 @@ memory: ${memory}
 ars: ${ars}
 num_views: 6
 image_hw: ${data.image_hw}
+# the first decoder block refines each query's clean anchor (anchor) or the noisy x_t as DiffusionDrive (sample)
+refine_from: anchor
