@@ -129,8 +129,8 @@ class UnifiedDiffusionDecoder(nn.Module):
         return outputs, Tokens(q, pos, torch.ones_like(q[..., 0], dtype=torch.bool))
 
     def _heads(self, heads, i, anchors, qs, poss) -> dict:
-        """Every head refines its reference anchor in the diffusion space ([-1, 1] per coordinate), where a unit of network
-        output is a comparable step for every task; the refined anchor is returned in metres."""
+        """Every head refines its reference anchor in the diffusion space ([-1, 1] per coordinate), where a unit of
+        network output is a comparable step for every task; the refined anchor is returned in metres."""
         out = {}
         for (t, a), q_t, pos_t in zip(anchors.items(), qs, poss):
             space = NORMALIZER_TASK[t]
