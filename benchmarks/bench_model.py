@@ -141,7 +141,7 @@ def main() -> None:
             predict_frame()
         current = make_batch(views, hw, model.queue_len)  # the frame after the queue-filling ones (prepared once)
         readout = memory.read(current["ego2global"][:, -1], current["timestamp"][:, -1])  # full history
-        x = {k: model.encode(k, model.anchor(k))[None] for k in model.tasks}
+        x = {k: model.prior(k)[None] for k in model.tasks}
         t = torch.full((1,), model.diffusion.infer_start)
         results["decoder / denoising step"] = median_ms("decoder step", lambda: model.decode_pass(x, t, frame, readout),
                                                         args.warmup, args.repeats)

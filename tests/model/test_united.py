@@ -231,7 +231,7 @@ def test_first_block_refines_the_clean_anchor_or_the_noisy_sample(refine_from):
     model = tiny_model(refine_from=refine_from).eval()
     out = model.predict(make_batch(), generator=torch.Generator().manual_seed(0))
     cand = out["intermediates"][0]["candidates"]
-    prior = model.decode("plan", model.encode("plan", model.anchor("plan"))).expand_as(cand)  # clamped to the range
+    prior = model.decode("plan", model.prior("plan")).expand_as(cand)  # clamped to the normaliser's range
     if refine_from == "anchor":
         torch.testing.assert_close(cand, prior)
     else:

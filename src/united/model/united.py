@@ -192,6 +192,10 @@ class UniTeD(nn.Module):
     def encode(self, task: str, anchor: torch.Tensor) -> torch.Tensor:
         return self.normalizer.encode(anchor, NORMALIZER_TASK[task])
 
+    def prior(self, task: str) -> torch.Tensor:
+        """The task's anchor prior in the diffusion space (N, ...)."""
+        return self.encode(task, self.anchor(task))
+
     def decode(self, task: str, u: torch.Tensor) -> torch.Tensor:
         return self.normalizer.decode(u.clamp(-1.0, 1.0), NORMALIZER_TASK[task])  # clamp as DiffusionDrive
 
@@ -226,7 +230,7 @@ class UniTeD(nn.Module):
         blocks, tokens, context = None, {}, None
         for dec in self.decoders:
             anchors = {k: self.decode(k, x[k]) for k in dec.tasks}
-            refs = ({k: self.decode(k, self.encode(k, self.anchor(k))).expand_as(anchors[k]) for k in dec.tasks}
+            refs = ({k: self.decode(k, self.prior(k)).expand_as(anchors[k]) for k in dec.tasks}
                     if self.refine_from == "anchor" else None)
             outs, final = dec(anchors, cond, frame["features"], frame["ego2img"], self.image_hw, extra, memory,
                               context, refs)
@@ -240,7 +244,7 @@ class UniTeD(nn.Module):
         """Normalised anchors per task: noised to t (clamped) for diffused tasks, the clean prior otherwise."""
         x = {}
         for k in self.tasks:
-            u0 = self.encode(k, self.anchor(k)).expand(B, *self.anchor(k).shape)
+            u0 = self.prior(k).expand(B, *self.anchor(k).shape)
             if self.diffused(k):
                 noise = torch.randn(u0.shape, generator=generator, device=u0.device)
                 u0 = self.diffusion.add_noise(u0, noise, t).clamp(-1.0, 1.0)
@@ -299,7 +303,7 @@ class UniTeD(nn.Module):
         B, T = img.shape[:2]
         frame = self.frame_inputs(batch, self.extract(img[:, -1:])[0], T - 1)
         readout = bank.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
-        priors = {k: self.encode(k, self.anchor(k)) for k in self.tasks}
+        priors = {k: self.prior(k) for k in self.tasks}
         x = {k: self.diffusion.init_sample(p.expand(B, *p.shape), generator).clamp(-1, 1) if self.diffused(k)
              else p.expand(B, *p.shape) for k, p in priors.items()}
         intermediates = []
