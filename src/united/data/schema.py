@@ -133,6 +133,11 @@ class MapData:
     polygons: dict[str, list[np.ndarray]] = field(default_factory=dict)  # POLYGON_LAYERS -> [(K, 2)]
     route: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))  # (P, 3) x, y, yaw of the route centerline
     route_lane_ids: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
+    # per centerline: the roadblock (nuPlan) / road (CARLA) it belongs to, -1 unknown; its speed limit, NaN unknown
+    centerline_roadblock_ids: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
+    centerline_speed_limits: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.float32))  # m/s
+    # roadblocks of the route: navsim counts every lane of an on-route roadblock as on route
+    route_roadblock_ids: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
     available: bool = True  # False when the source has no map (the map task is then disabled)
 
 
