@@ -95,13 +95,30 @@ def test_clean_step_returns_x0_exactly(diffusion):
         diffusion.step(x_t, x0_pred, 10, 10)
 
 
-def test_train_timesteps_cover_one_to_trunc(diffusion):
+def test_train_timesteps_cover_zero_to_trunc(diffusion):
+    """Eq. (1)'s [1, T_trunc] as 0-based levels: uniform on {0, ..., 49}, as DiffusionDrive's randint(0, 50)."""
     g = torch.Generator().manual_seed(3)
     t = diffusion.sample_train_timesteps(20000, "cpu", generator=g)
     assert t.dtype == torch.long and t.shape == (20000,)
-    assert set(t.tolist()) == set(range(1, 51))
-    counts = torch.bincount(t, minlength=51)[1:].double()  # 400 expected per value; 5 sigma ~ 100
+    assert set(t.tolist()) == set(range(50))
+    counts = torch.bincount(t, minlength=50).double()  # 400 expected per value; 5 sigma ~ 100
     assert (counts - 400).abs().max() < 100
+
+
+@pytest.mark.parametrize("steps", [1, 2, 5, 20])
+def test_every_inference_level_is_a_training_level(diffusion, steps):
+    """The decoder passes of every schedule (ending at t = 0, the 1-step setting's only pass), the truncated start
+    and the t = 0 the memory stores at inference are all drawn in training."""
+    diffusion.set_timesteps(steps)
+    trained = set(diffusion.sample_train_timesteps(5000, generator=torch.Generator().manual_seed(0)).tolist())
+    assert {*diffusion.timesteps, diffusion.infer_start, 0} <= trained
+
+
+def test_levels_beyond_training_are_rejected():
+    with pytest.raises(ValueError, match="exceed the training levels"):
+        TruncatedDiffusion(train_trunc=10, infer_start=8, inference_steps=2, total_steps=40)  # [20, 0]
+    with pytest.raises(ValueError, match="infer_start"):
+        TruncatedDiffusion(train_trunc=8, infer_start=8, total_steps=8)
 
 
 def test_init_sample_noises_prior_to_infer_start(diffusion):

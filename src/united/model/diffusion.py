@@ -33,6 +33,11 @@ class TruncatedDiffusion(nn.Module):
     ``inference_steps`` DDIM steps of size m = total_steps // inference_steps (T = 20, 2 steps -> [10, 0]). As in
     DiffusionDrive, the first decoder call and DDIM step use the first entry of ``timesteps`` (10) although the
     sample was noised to t = 8; the paper gives both numbers and no rule to reconcile them.
+
+    Levels are 0-based indices into ``alphas_cumprod`` (diffusers' convention: index 0 already carries one step of
+    noise, DDPM's t = 1), so Eq. (1)'s t_k in [1, T_trunc] is the index range [0, T_trunc): DiffusionDrive's
+    ``torch.randint(0, 50)`` (transfuser_model_v2.py, forward_train). It holds the t = 0 pass that ends every
+    inference schedule (the only pass of the 1-step setting) and the t = 0 the memory stores at inference.
     """
 
     def __init__(
@@ -49,8 +54,8 @@ class TruncatedDiffusion(nn.Module):
         super().__init__()
         if not 1 <= train_trunc < num_train_timesteps:
             raise ValueError(f"train_trunc={train_trunc} must lie in [1, num_train_timesteps={num_train_timesteps})")
-        if not 0 <= infer_start < num_train_timesteps:
-            raise ValueError(f"infer_start={infer_start} must lie in [0, {num_train_timesteps})")
+        if not 0 <= infer_start < train_trunc:
+            raise ValueError(f"infer_start={infer_start} must lie in the training levels [0, train_trunc={train_trunc})")
         if not 1 <= total_steps <= num_train_timesteps:
             raise ValueError(f"total_steps={total_steps} must lie in [1, num_train_timesteps={num_train_timesteps}]")
         self.num_train_timesteps = num_train_timesteps
@@ -67,8 +72,11 @@ class TruncatedDiffusion(nn.Module):
         if not 1 <= inference_steps <= self.total_steps:
             raise ValueError(f"inference_steps={inference_steps} must lie in [1, total_steps={self.total_steps}]")
         step_size = self.total_steps // inference_steps  # m in Algorithm 1
-        self.inference_steps = inference_steps
-        self.timesteps: list[int] = [i * step_size for i in reversed(range(inference_steps))]
+        timesteps = [i * step_size for i in reversed(range(inference_steps))]
+        if timesteps[0] >= self.train_trunc:  # a level the decoder never saw in training
+            raise ValueError(f"inference timesteps {timesteps} exceed the training levels [0, train_trunc="
+                             f"{self.train_trunc}); lower total_steps={self.total_steps} or raise train_trunc")
+        self.inference_steps, self.timesteps = inference_steps, timesteps
 
     def prev_timestep(self, t: int) -> int:
         """The entry of ``timesteps`` after ``t``; -1 after the last one (the clean output, abar = 1)."""
@@ -78,8 +86,8 @@ class TruncatedDiffusion(nn.Module):
         return self.timesteps[i + 1] if i + 1 < len(self.timesteps) else -1
 
     def sample_train_timesteps(self, batch_size: int, device=None, generator: torch.Generator | None = None) -> Tensor:
-        """(B,) long, uniform on [1, train_trunc] (Eq. (1): t_k in [1, T_trunc]; DiffusionDrive uses [0, T_trunc))."""
-        return torch.randint(1, self.train_trunc + 1, (batch_size,), device=device, generator=generator)
+        """(B,) long, uniform on [0, train_trunc): Eq. (1)'s t_k in [1, T_trunc] as 0-based levels (class docstring)."""
+        return torch.randint(0, self.train_trunc, (batch_size,), device=device, generator=generator)
 
     def alpha_bar(self, t: int | Tensor, like: Tensor) -> Tensor:
         """abar_t as ``like``'s dtype/device, shaped (B, 1, ..., 1) for a (B,) ``t``; t < 0 gives 1 (set_alpha_to_one)."""
