@@ -11,3 +11,5 @@ seed: 0
 split: train
 out_dir: ${paths.root_dir}/data/anchors/${anchors.name}
 counts: ${anchors.counts}
+# the count in each file's name lets conf/anchors/*.yaml find the anchors of anchors.counts.* (cached per count)
+file_name: "{kind}_{count}.npy"

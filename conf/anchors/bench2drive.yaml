@@ -2,7 +2,7 @@
 name: bench2drive
 counts: {agent: 900, map: 100, plan: 24, path: 12, traj6: 12}
 files:
-  agent: ${paths.data_dir}/anchors/${anchors.name}/agent.npy
-  map: ${paths.data_dir}/anchors/${anchors.name}/map.npy
-  path: ${paths.data_dir}/anchors/${anchors.name}/path.npy
-  traj: ${paths.data_dir}/anchors/${anchors.name}/traj6.npy
+  agent: ${paths.data_dir}/anchors/${anchors.name}/agent_${anchors.counts.agent}.npy
+  map: ${paths.data_dir}/anchors/${anchors.name}/map_${anchors.counts.map}.npy
+  path: ${paths.data_dir}/anchors/${anchors.name}/path_${anchors.counts.path}.npy
+  traj: ${paths.data_dir}/anchors/${anchors.name}/traj6_${anchors.counts.traj6}.npy

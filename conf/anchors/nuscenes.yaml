@@ -2,6 +2,6 @@
 name: nuscenes
 counts: {agent: 900, map: 100, plan: 24, path: 12, traj6: 12}
 files:
-  agent: ${paths.data_dir}/anchors/${anchors.name}/agent.npy
-  map: ${paths.data_dir}/anchors/${anchors.name}/map.npy
-  plan: ${paths.data_dir}/anchors/${anchors.name}/plan.npy
+  agent: ${paths.data_dir}/anchors/${anchors.name}/agent_${anchors.counts.agent}.npy
+  map: ${paths.data_dir}/anchors/${anchors.name}/map_${anchors.counts.map}.npy
+  plan: ${paths.data_dir}/anchors/${anchors.name}/plan_${anchors.counts.plan}.npy

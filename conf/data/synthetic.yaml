@@ -22,6 +22,8 @@ pin_memory: false
 n_hist: 1
 n_future: 8
 image_hw: [64, 128]  # CPU size: a step of batch 8 costs here about what batch 4 did at 96x192
+# image_hw must be a multiple of it: the backbone's coarsest feature stride (ResNet stage 4 of both presets)
+image_stride: 32
 # map GT range (x_min, x_max, y_min, y_max) in the ego frame, metres: 60 x 30 m as MapTR's roi
 bev_range: [-30.0, 30.0, -15.0, 15.0]
 perception_range: [-50.0, 50.0, -50.0, 50.0]

@@ -1,8 +1,11 @@
-"""K-means anchors from a training split's ground truth (``python -m united.anchors data=<dataset>``).
+"""K-means anchors from a training split's ground truth (``python -m united.anchors data=<dataset>``), and the
+checking loader the model reads them with.
 
-Writes ``agent.npy`` (Na, 11), ``map.npy`` (Nm, 20, 2), ``plan.npy`` (Np, 8, 2), ``path.npy`` (Npath, 20, 2),
-``traj6.npy`` (Ntraj, 6, 2) and ``anchors_report.json`` (coverage: mean distance from each GT to its nearest
-anchor). A count of 0 skips that kind (e.g. ``map`` for a source without maps).
+Writes ``agent`` (Na, 11), ``map`` (Nm, 20, 2), ``plan`` (Np, 8, 2), ``path`` (Npath, 20, 2) and ``traj6``
+(Ntraj, 6, 2) ``.npy`` files and ``anchors_report.json`` (coverage: mean distance from each GT to its nearest
+anchor). A count of 0 skips that kind (e.g. ``map`` for a source without maps). The CLI names each file after its
+count (``plan_16.npy``), so the anchors of several counts sit side by side and ``conf/anchors/*.yaml`` picks the
+file of ``anchors.counts.<kind>``: a count without its file is refused by ``load_anchor``, never replaced by another.
 
 Choices (the paper is silent):
 * agent anchors cluster box centres (x, y, z) within 55 m BEV distance, as SparseDrive; each anchor carries
@@ -17,10 +20,12 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from pathlib import Path
 
 import hydra
 import numpy as np
+import torch
 from hydra.utils import instantiate
 from scipy.cluster.vq import kmeans2
 
@@ -31,6 +36,55 @@ log = logging.getLogger(__name__)
 AGENT_RANGE_M = 55.0
 MAP_POINTS = 20
 KINDS = ("agent", "map", "plan", "path", "traj6")
+COUNTED_NAME = re.compile(r"(?P<kind>.+)_(?P<count>\d+)\.npy")  # plan_16.npy: 16 plan anchors
+
+
+class AnchorError(ValueError):
+    """An anchor prior that cannot be used; the message names the task, the file and what is wrong."""
+
+
+def load_anchor(task: str, source) -> torch.Tensor:
+    """A task's anchor prior (N, ...) from an array or a `.npy` path, checked before any model is built: numeric,
+    at least one anchor, finite, and as many anchors as a counted file name (``plan_16.npy``) says."""
+    where, expected = f"anchors of task {task!r}", None
+    if isinstance(source, (str, Path)):
+        path = Path(source)
+        counted = COUNTED_NAME.fullmatch(path.name)
+        if not path.is_file():
+            raise FileNotFoundError(_missing_anchor(task, path, counted))
+        where, expected = f"anchor file {path} (task {task!r})", counted and int(counted["count"])
+        try:
+            source = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as err:
+            raise AnchorError(f"{where}: not a readable .npy array ({err})") from err
+        if not isinstance(source, np.ndarray):
+            raise AnchorError(f"{where}: an .npz archive, not a single .npy array")
+    a = np.asarray(source)
+    if a.dtype.kind not in "fiu":
+        raise AnchorError(f"{where}: expected a numeric array, got dtype {a.dtype}")
+    if a.ndim < 2 or len(a) == 0:
+        raise AnchorError(f"{where}: shape {a.shape} holds no anchors (expected (N, ...) with N >= 1)")
+    bad = ~np.isfinite(a.reshape(len(a), -1)).all(1)
+    if bad.any():
+        raise AnchorError(f"{where}: {int(bad.sum())} of {len(a)} anchors hold NaN or inf (first: anchor "
+                          f"{int(bad.argmax())}); rebuild them with `python -m united.anchors`")
+    if expected is not None and len(a) != expected:
+        raise AnchorError(f"{where}: holds {len(a)} anchors, its name says {expected}; rebuild it with "
+                          f"`python -m united.anchors anchors.counts.{counted['kind']}={expected}`")
+    return torch.as_tensor(a, dtype=torch.float32)
+
+
+def _missing_anchor(task: str, path: Path, counted: re.Match | None) -> str:
+    """The refusal for an absent anchor file; for a counted name it names the count option and the cached counts."""
+    if not counted:
+        return (f"anchor file for task {task!r} not found: {path}; build it with "
+                f"`python -m united.anchors anchors={path.parent.name}`")
+    kind, count = counted["kind"], counted["count"]
+    cached = sorted(p.name for p in path.parent.glob(f"{kind}_*.npy") if COUNTED_NAME.fullmatch(p.name))
+    have = f"{path.parent} has {', '.join(cached)}" if cached else f"{path.parent} has no {kind} anchors"
+    return (f"anchors.counts.{kind}={count}: no anchor file {path} for task {task!r} ({have}); build it with "
+            f"`python -m united.anchors anchors={path.parent.name} anchors.counts.{kind}={count}` (k-means over the "
+            f"training split, cached beside the others) or choose a count that is there")
 
 
 def kmeans(data: np.ndarray, k: int, seed: int = 0, iters: int = 50) -> np.ndarray:
@@ -92,8 +146,9 @@ def agent_anchors(xyz: np.ndarray, log_size: np.ndarray, k: int, seed: int) -> n
 
 
 def build_anchors(source: FrameSource, split: str, counts: dict[str, int], out_dir: str | Path, seed: int = 0,
-                  max_frames: int | None = None) -> dict[str, np.ndarray]:
-    """Cluster the GT of ``split`` into ``counts[kind]`` anchors per kind, write the .npy files and the report."""
+                  max_frames: int | None = None, file_name: str = "{kind}.npy") -> dict[str, np.ndarray]:
+    """Cluster the GT of ``split`` into ``counts[kind]`` anchors per kind, write the .npy files (named by
+    ``file_name``, with ``{kind}`` and ``{count}``) and add them to the report (keyed by file name)."""
     unknown = set(counts) - set(KINDS)
     if unknown:
         raise ValueError(f"anchors: option counts has unknown kinds {sorted(unknown)} (known: {KINDS})")
@@ -114,10 +169,17 @@ def build_anchors(source: FrameSource, split: str, counts: dict[str, int], out_d
         else:
             anchors[kind] = kmeans(data.reshape(len(data), -1), k, seed).reshape(k, *data.shape[1:])
             cov = coverage(data, anchors[kind], points=data.shape[1])
-        np.save(out_dir / f"{kind}.npy", anchors[kind].astype(np.float32))
-        report[kind] = {"count": k, "num_gt": len(data), "coverage_m": cov}
-        print(f"{kind}: {k} anchors from {len(data)} GT, coverage {cov:.3f} m")
-    (out_dir / "anchors_report.json").write_text(json.dumps(report, indent=2))
+        name = file_name.format(kind=kind, count=k)
+        np.save(out_dir / name, anchors[kind].astype(np.float32))
+        report[name.removesuffix(".npy")] = {"count": k, "num_gt": len(data), "coverage_m": cov}
+        print(f"{kind}: {k} anchors from {len(data)} GT, coverage {cov:.3f} m -> {out_dir / name}")
+    report_path = out_dir / "anchors_report.json"
+    try:
+        earlier = json.loads(report_path.read_text()) if report_path.is_file() else {}  # the other cached counts
+    except json.JSONDecodeError:
+        log.warning("anchors: %s is not valid JSON; rewritten with this run's entries only", report_path)
+        earlier = {}
+    report_path.write_text(json.dumps({**earlier, **report}, indent=2, sort_keys=True))
     return anchors
 
 
@@ -129,7 +191,8 @@ def main(cfg) -> None:
     if not hasattr(source, "load_frame"):  # a `_partial_: true` factory, as the DataModule receives it
         source = source()
     build_anchors(source, cfg.get("split", "train"), dict(cfg.counts), cfg.out_dir,
-                  seed=cfg.get("seed", 0), max_frames=cfg.get("max_frames"))
+                  seed=cfg.get("seed", 0), max_frames=cfg.get("max_frames"),
+                  file_name=cfg.get("file_name", "{kind}.npy"))
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ SPLITS = {"train": [("t0", 14), ("t1", 16), ("t2", 13)],
 
 
 def make_dm(splits=SPLITS, **kwargs) -> ClipDataModule:
-    kwargs = {"batch_size": 2, "image_hw": (12, 24), "max_agents": 6, "max_map": 5, **kwargs}
+    kwargs = {"batch_size": 2, "image_hw": (12, 24), "image_stride": 4, "max_agents": 6, "max_map": 5, **kwargs}
     return ClipDataModule(FakeSource(splits), n_hist=N_HIST, n_future=N_FUTURE, **kwargs)
 
 

@@ -44,11 +44,13 @@ class ClipDataModule(LightningDataModule):
     """``source``: a FrameSource, or a zero-argument factory of one (called once, in ``setup``; it receives
     ``skip_bad_frames=`` when that is not None — the source does the skipping and the counting).
     ``batch_size`` is global: each device gets ``batch_size // world_size``. ``splits`` names the source's
-    train / val / test splits."""
+    train / val / test splits. ``image_stride``: the backbone's coarsest feature stride (32 for the ResNet stages
+    of both presets); ``image_hw`` must be a multiple of it, so that every FPN level covers the image exactly and
+    the projected keypoints land where the features are."""
 
     def __init__(self, source: FrameSource | Callable[..., FrameSource], batch_size: int = 4,
                  num_workers: int = 0, pin_memory: bool = False, n_hist: int = 3, n_future: int = 8,
-                 image_hw: tuple[int, int] | None = None,
+                 image_hw: tuple[int, int] | None = None, image_stride: int = 32,
                  bev_range: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0),
                  perception_range: tuple[float, float, float, float] = (-50.0, 50.0, -50.0, 50.0),
                  max_agents: int = 64, max_map: int = 64, augment: bool = False, seed: int = 0,
@@ -59,6 +61,10 @@ class ClipDataModule(LightningDataModule):
         if skip_bad_frames is not None and hasattr(source, "load_frame"):
             raise ValueError("skip_bad_frames is given but source is already built: pass skip_bad_frames to the "
                              "source's constructor, or give ClipDataModule a source factory")
+        if image_hw is not None and any(v <= 0 or v % image_stride for v in image_hw):
+            raise ValueError(f"data.image_hw={list(image_hw)} is not a multiple of data.image_stride={image_stride} "
+                             f"(the backbone's coarsest stride); use e.g. "
+                             f"{[max(1, round(v / image_stride)) * image_stride for v in image_hw]}")
         self._source_arg = source
         self._prepare = prepare
         self.source: FrameSource | None = None

@@ -7,12 +7,18 @@ import torch
 from scipy.optimize import linear_sum_assignment
 
 from united.data.schema import MAP_CLASSES
+from united.utils.checks import NonFiniteLossError
 
 CLOSED_MAP_CLASSES = (MAP_CLASSES.index("ped_crossing"),)  # polygons: any start point, either direction
 
 
-def hungarian(cost: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """cost (N, G) -> (pred_idx, gt_idx) of the minimum-cost one-to-one assignment (scipy)."""
+def hungarian(cost: torch.Tensor, task: str = "matching") -> tuple[torch.Tensor, torch.Tensor]:
+    """cost (N, G) -> (pred_idx, gt_idx) of the minimum-cost one-to-one assignment (scipy). Non-finite costs
+    (predictions of a diverged run) raise the loss guard's error naming ``task``, before scipy refuses them."""
+    bad = ~torch.isfinite(cost)
+    if bad.any():
+        raise NonFiniteLossError(f"task {task!r}: {int(bad.sum())} of {bad.numel()} Hungarian matching costs are NaN "
+                                 "or inf: the predictions diverged (lower model.optimizer.lr, or check the inputs)")
     rows, cols = linear_sum_assignment(cost.detach().cpu().numpy())
     return torch.as_tensor(rows, dtype=torch.long), torch.as_tensor(cols, dtype=torch.long)
 

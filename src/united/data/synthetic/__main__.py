@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from united.data.schema import SchemaError
 from united.data.synthetic.render import RenderConfig
 from united.data.synthetic.rigs import RIGS
 from united.data.synthetic.storage import DatasetSettings, generate_dataset
@@ -20,6 +21,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--image-size", type=int, nargs=2, default=(96, 192), metavar=("H", "W"))
     for flag in ("lighting", "noise", "occlusion"):
         p.add_argument(f"--{flag}", action="store_true", help=f"robustness: {flag} perturbation")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a world of other settings in --out (the same settings are kept without it)")
     p.add_argument("--show", metavar="DIR", help="draw one frame of the dataset in DIR to --out")
     p.add_argument("--scene", default=None)
     p.add_argument("--frame", type=int, default=0)
@@ -32,7 +35,10 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--scenes and --frames must be >= 1 and --image-size at least 8 8")
     render = RenderConfig(lighting=args.lighting, noise=args.noise, occlusion=args.occlusion)
     settings = DatasetSettings(args.scenes, args.seed, args.rig, args.frames, tuple(args.image_size), render)
-    print(generate_dataset(args.out, settings, args.workers))
+    try:
+        print(generate_dataset(args.out, settings, args.workers, overwrite=args.overwrite))
+    except (FileExistsError, NotADirectoryError, SchemaError) as err:  # --out holds something else
+        p.error(str(err))
 
 
 if __name__ == "__main__":

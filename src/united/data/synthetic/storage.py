@@ -9,8 +9,11 @@ import json
 import logging
 import multiprocessing
 import os
+import shutil
+import tempfile
 import zipfile
-from dataclasses import asdict, dataclass
+import zlib
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import cv2
@@ -27,6 +30,7 @@ from united.data.synthetic.world import World, WorldConfig, simulate
 log = logging.getLogger(__name__)
 FORMAT_VERSION = 2  # bumped whenever the generator changes what a (settings, seed) pair produces
 CREATE_HINT = "python -m united.data.synthetic --out {root} --scenes 48 --seed 0"
+WORLD_ENTRIES = {"meta.json", "splits.json", "scenes"}  # all a generated world holds: --overwrite replaces only these
 
 
 @dataclass(frozen=True)
@@ -127,14 +131,74 @@ def make_splits(n: int, seed: int) -> dict[str, list[str]]:
     return {k: sorted(v) for k, v in splits.items()}
 
 
-def generate_dataset(root: str | os.PathLike, settings: DatasetSettings, workers: int = 1) -> Path:
-    """Write a whole dataset; ``meta.json`` goes last, so its presence marks a complete dataset."""
-    root = Path(root)
+def settings_diff(found: dict, settings: DatasetSettings) -> dict:
+    """{key: (found, requested)} where a stored ``meta.json`` differs from ``settings`` (format version included)."""
+    return {k: (found.get(k), v) for k, v in settings.to_json().items() if found.get(k) != v}
+
+
+def _dataset_dir(root: Path) -> Path:
+    """``root`` as a dataset directory: a NotADirectoryError naming it when it (or a parent) is a file."""
+    for path in (root, *root.parents):
+        if path.exists() and not path.is_dir():
+            raise NotADirectoryError(f"synthetic dataset directory {root} (--out / data.source.root): {path} is a "
+                                     "file, not a directory")
+    return root
+
+
+def _holds_same_world(root: Path, settings: DatasetSettings, overwrite: bool) -> bool:
+    """True when ``root`` already holds the world of ``settings``; an error when it holds anything that
+    generating would replace, unless ``overwrite`` (which replaces a world, never other files)."""
+    if not root.exists() or not any(root.iterdir()):
+        return False
+    others = sorted(p.name for p in root.iterdir() if p.name not in WORLD_ENTRIES)
+    if others:
+        raise FileExistsError(f"{root} holds files that are not a synthetic world ({', '.join(others[:5])}); "
+                              "refusing to write there: choose a new or empty directory")
+    if overwrite:
+        return False
+    meta = root / "meta.json"
+    if not meta.is_file():
+        raise FileExistsError(f"{root} holds an incomplete synthetic world (no meta.json); delete it or pass "
+                              "--overwrite to regenerate it")
+    diff = settings_diff(_read_json(meta), settings)
+    if diff:
+        raise FileExistsError(f"synthetic world at {root} was made with other settings (found, requested): {diff}; "
+                              "delete it, choose another directory, or pass --overwrite to replace it")
+    return True
+
+
+def generate_dataset(root: str | os.PathLike, settings: DatasetSettings, workers: int = 1,
+                     overwrite: bool = False) -> Path:
+    """Write a whole dataset at ``root`` (absent or empty). A world of the same settings already there is kept as
+    it is (generation is deterministic: it would write the same bytes); a different one is refused unless
+    ``overwrite``. The world is written into a temporary directory beside ``root`` and renamed into place when
+    complete, so a failure or an interrupt leaves ``root`` as it was."""
+    root = _dataset_dir(Path(root))
     if settings.rig not in RIGS:
         raise ValueError(f"unknown camera rig '{settings.rig}'; available: {sorted(RIGS)}")
-    root.mkdir(parents=True, exist_ok=True)
+    if _holds_same_world(root, settings, overwrite):
+        log.info("synthetic world at %s already has these settings: kept", root)
+        return root
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.partial-", dir=root.parent))
+    try:
+        _write_world(tmp, settings, workers, label=root)
+        if root.exists():  # empty, or a world to replace: moved aside first, so a world is always whole
+            old = tmp.with_name(tmp.name + ".old")
+            root.rename(old)
+            tmp.rename(root)
+            shutil.rmtree(old)
+        else:
+            tmp.rename(root)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return root
+
+
+def _write_world(root: Path, settings: DatasetSettings, workers: int, label: Path) -> None:
+    """Every scene, then ``splits.json`` and ``meta.json`` (last: its presence marks a complete world)."""
     jobs = [(root, i, settings) for i in range(settings.scenes)]
-    with tqdm(total=len(jobs), desc=f"synthetic scenes -> {root}", unit="scene") as bar:
+    with tqdm(total=len(jobs), desc=f"synthetic scenes -> {label}", unit="scene") as bar:
         if workers > 1:
             with multiprocessing.get_context("spawn").Pool(workers) as pool:
                 for _ in pool.imap_unordered(_write_scene_star, jobs):
@@ -145,43 +209,89 @@ def generate_dataset(root: str | os.PathLike, settings: DatasetSettings, workers
                 bar.update()
     (root / "splits.json").write_text(json.dumps(make_splits(settings.scenes, settings.seed), sort_keys=True, indent=1))
     (root / "meta.json").write_text(json.dumps(settings.to_json(), sort_keys=True, indent=1))
-    return root
 
 
 def ensure_synthetic(root: str | os.PathLike, scenes: int = 48, seed: int = 0, rig: str = "nuscenes6",
                      frames: int = 20, image_size: tuple[int, int] = (96, 192), workers: int = 1) -> Path:
-    """Generate the dataset at ``root`` unless it exists; refuse to reuse one made with other settings."""
-    root = Path(root)
-    settings = DatasetSettings(scenes, seed, rig, frames, tuple(image_size))
-    meta_path = root / "meta.json"
-    if not meta_path.exists():
-        return generate_dataset(root, settings, workers)
-    found = json.loads(meta_path.read_text())
-    wanted = settings.to_json()
-    diff = {k: (found.get(k), v) for k, v in wanted.items() if k != "render" and found.get(k) != v}
-    if diff:
-        raise ValueError(f"synthetic dataset at {root} was made with other settings (found, requested): {diff}; "
-                         f"delete {root} or choose another root")
-    return root
+    """Generate the dataset at ``root`` unless it is there (``generate_dataset``: kept when its settings are these,
+    refused when they differ), as the data module's ``prepare_data`` does on first use."""
+    return generate_dataset(root, DatasetSettings(scenes, seed, rig, frames, tuple(image_size)), workers)
 
 
 # ---------------------------------------------------------------- reading
+def _read_json(path: Path) -> dict:
+    """A JSON object file of the dataset; a SchemaError naming it when it is truncated, corrupt or not an object."""
+    try:
+        value = json.loads(path.read_bytes())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise SchemaError(f"{path}: not valid JSON ({err}); the file is truncated or corrupt, regenerate the "
+                          "dataset") from err
+    if not isinstance(value, dict):
+        raise SchemaError(f"{path}: expected a JSON object, found {type(value).__name__}")
+    return value
+
+
+def _field(doc: dict, key: str, path: Path, kind: type):
+    """``doc[key]`` of the JSON file ``path``, a SchemaError naming file and field when absent or mistyped."""
+    if key not in doc:
+        raise SchemaError(f"{path}: missing field '{key}'")
+    if not isinstance(doc[key], kind):
+        raise SchemaError(f"{path}: field '{key}' is a {type(doc[key]).__name__}, not a {kind.__name__}")
+    return doc[key]
+
+
+def _string_list(value, field: str, path: Path, length: int | None = None) -> list[str]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value) or length not in (None, len(value)):
+        raise SchemaError(f"{path}: field '{field}' must be a list of {length or 'any number of'} strings, "
+                          f"got {str(value)[:80]}")
+    return value
+
+
+def _read_scene_meta(path: Path) -> dict:
+    """scene.json: cameras, image_size (H, W) and per stored frame one image file per camera."""
+    meta = _read_json(path)
+    cameras = _string_list(_field(meta, "cameras", path, list), "cameras", path)
+    size = _field(meta, "image_size", path, list)
+    if len(size) != 2 or not all(isinstance(v, int) and v > 0 for v in size):
+        raise SchemaError(f"{path}: field 'image_size' must be [H, W] of positive integers, got {size}")
+    for i, files in enumerate(_field(meta, "images", path, list)):
+        _string_list(files, f"images[{i}]", path, len(cameras))  # one file per camera
+    return meta
+
+
+class _Arrays(dict):
+    """Arrays read from ``scene.npz`` (keys without ``prefix``); a missing one is a SchemaError naming the member."""
+
+    def __init__(self, arrays: dict, path: Path, prefix: str = "") -> None:
+        super().__init__(arrays)
+        self.path, self.prefix = path, prefix
+
+    def __missing__(self, key: str):
+        raise SchemaError(f"{self.path}: missing array '{self.prefix}{key}'; the file is incomplete, regenerate the "
+                          "dataset")
+
+
 class SyntheticSource:
     """FrameSource over a generated dataset directory."""
 
     name = "synthetic"
 
     def __init__(self, root: str | os.PathLike, rig: str | None = None, skip_bad_frames: bool = False) -> None:
-        self.root = Path(root)
+        self.root = _dataset_dir(Path(root))
         meta_path = self.root / "meta.json"
         if not meta_path.exists():
             raise FileNotFoundError(f"no synthetic dataset at {self.root} (missing {meta_path}); create it with: "
                                     + CREATE_HINT.format(root=self.root))
-        self.meta = json.loads(meta_path.read_text())
-        self.rig = rig or self.meta["rig"]
+        self.meta = _read_json(meta_path)
+        self.rig = rig or _field(self.meta, "rig", meta_path, str)
         if self.rig not in RIGS:
             raise ValueError(f"unknown camera rig '{self.rig}'; available: {sorted(RIGS)}")
-        self.splits = json.loads((self.root / "splits.json").read_text())
+        splits_path = self.root / "splits.json"
+        if self._bad(splits_path):
+            raise FileNotFoundError(f"synthetic dataset file {splits_path} is missing or empty")
+        self.splits = _read_json(splits_path)
+        for split, names in self.splits.items():
+            _string_list(names, split, splits_path)
         self.skip_bad_frames = skip_bad_frames
         self.skipped = 0
         self._frames: dict[str, list[int]] = {}  # scene -> stored frame indices that passed the checks
@@ -197,7 +307,7 @@ class SyntheticSource:
         for path in (d / "scene.json", d / "scene.npz"):
             if self._bad(path):
                 raise FileNotFoundError(f"synthetic scene file {path} is missing or empty")
-        meta = json.loads((d / "scene.json").read_text())
+        meta = _read_scene_meta(d / "scene.json")
         expected = [c.name for c in RIGS[self.rig]]
         if meta["cameras"] != expected:
             raise SchemaError(f"{d / 'scene.json'}: scene has {len(meta['cameras'])} cameras {meta['cameras']}, "
@@ -228,12 +338,14 @@ class SyntheticSource:
         stored = self._frames[scene][index]
         d = self.root / "scenes" / scene
         meta = self._scene_meta[scene]
+        path, prefix = d / "scene.npz", f"{stored:03d}/"
         try:
-            with np.load(d / "scene.npz", allow_pickle=False) as npz:
-                data = {k[4:]: npz[k] for k in npz.files if k.startswith(f"{stored:03d}/")}
-                intr, cam2ego = npz["intrinsics"], npz["cam2ego"]
-        except (OSError, ValueError, zipfile.BadZipFile, KeyError) as err:
-            raise SchemaError(f"cannot read {d / 'scene.npz'} (frame {stored}): {err}") from err
+            with np.load(path, allow_pickle=False) as npz:
+                data = _Arrays({k[4:]: npz[k] for k in npz.files if k.startswith(prefix)}, path, prefix)
+                shared = _Arrays({k: npz[k] for k in ("intrinsics", "cam2ego") if k in npz.files}, path)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+            raise SchemaError(f"cannot read {path} (frame {stored}): {err}") from err
+        intr, cam2ego = shared["intrinsics"], shared["cam2ego"]
         files = [d / f for f in meta["images"][stored]]
         images = np.stack([self._read_image(p, tuple(meta["image_size"])) for p in files]) if with_images else None
         cameras = Cameras(tuple(meta["cameras"]), intr, cam2ego, tuple(meta["image_size"]), images,
@@ -255,7 +367,7 @@ def _frame_from_arrays(data: dict, scene: str, index: int, cameras: Cameras) -> 
     for a, b in data["successors"]:
         successors.setdefault(int(a), []).append(int(b))
     polygons = {layer: _unragged(data, f"poly_{layer}") for layer in POLYGON_LAYERS}
-    ego_future = EgoFuture(**{k[4:]: data[k] for k in data if k.startswith("ego_")})
+    ego_future = EgoFuture(**{f.name: data[f"ego_{f.name}"] for f in fields(EgoFuture)})
     return Frame(token=f"{scene}_{index:03d}", scene=scene, index=index, timestamp=float(data["timestamp"]),
                  cameras=cameras,
                  ego=EgoState(data["ego2global"], data["velocity"], data["acceleration"], Command(int(data["command"]))),
