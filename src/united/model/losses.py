@@ -99,7 +99,7 @@ class UniTeDCriterion(nn.Module):
                 cost = (2.0 * focal_cost(pred["logits"][b], batch["gt_labels"][b, g])
                         + 0.25 * torch.cdist(pred["anchor"][b, :, :10] * self.box_cost_w, gt10[b, g] * self.box_cost_w,
                                              p=1))
-            rows, cols = hungarian(cost)
+            rows, cols = hungarian(cost, "agent")
             idx.append((torch.full_like(rows, b), rows, g[cols.to(g.device)].cpu()))
         b, rows, cols = (torch.cat(x).to(gt10.device) for x in zip(*idx))
         return b, rows, cols
@@ -149,7 +149,7 @@ class UniTeDCriterion(nn.Module):
             labels = batch["gt_map_labels"][b, g]
             orders, valid = map_permutations(gt_pts[b, g], labels)
             dist, order = min_order_l1(pts[b], orders, valid)                           # (Nm, G)
-            rows, cols = hungarian(1.0 * focal_cost(pred["logits"][b], labels) + 10.0 * dist)
+            rows, cols = hungarian(1.0 * focal_cost(pred["logits"][b], labels) + 10.0 * dist, "map")
             rows, cols = rows.to(pts.device), cols.to(pts.device)
             target_cls[b, rows, labels[cols]] = 1.0
             l1 = l1 + dist[rows, cols].sum()
