@@ -17,12 +17,11 @@ Choices where the paper is silent (one line each):
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
-import numpy as np
 import torch
 from torch import nn
 
+from united.anchors import load_anchor
 from united.model.backbone import ImageBackbone
 from united.model.blocks import Tokens, mlp
 from united.model.decoder import NORMALIZER_TASK, PERCEPTION_TASKS, UnifiedDiffusionDecoder
@@ -41,17 +40,6 @@ REFINE_CHOICES = ("anchor", "sample")  # what the first decoder block's heads re
 ARS_KEYS = {"agent": "detection", "map": "map"}  # the planning groups use "planning"
 FRAME_INTERVAL = 0.5  # seconds per waypoint of the planning / speed targets
 EGO_STATUS_SCALE = (10.0, 10.0, 2.0, 2.0)  # vx, vy [m/s], ax, ay [m/s^2]: O(1) inputs for the ego-status MLP
-
-
-def load_anchor(task: str, source) -> torch.Tensor:
-    """A task's anchor prior from an array or a `.npy` path (clear error pointing at the anchor tool)."""
-    if isinstance(source, (str, Path)):
-        path = Path(source)
-        if not path.is_file():
-            raise FileNotFoundError(f"anchor file for task {task!r} not found: {path}; build it with "
-                                    f"`python -m united.anchors`")
-        source = np.load(path)
-    return torch.as_tensor(np.asarray(source), dtype=torch.float32)
 
 
 def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
