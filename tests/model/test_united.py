@@ -265,8 +265,9 @@ def test_streaming_memory_resets_at_scene_start():
 @pytest.mark.parametrize("perception,planning,memory", [("regression", "regression", "off"),
                                                          ("diffusion", "diffusion", "ttm")])
 def test_overfit_one_batch(perception, planning, memory):
-    """One sample (for diffusion: with its noise level and noise drawn once, as a fixed batch): the loss falls 10x
-    within 200 AdamW steps."""
+    """One sample (for diffusion: with its noise level and noise drawn once, as a fixed batch): the loss falls 4x
+    within 200 AdamW steps. A learning model gets there in ~50 steps and reaches ~9-10x by step 200 on the CPUs
+    tried; one that does not learn stays near 1x. The bar sits far from both, so no CPU's float path decides it."""
     model = tiny_model(num_views=1, **paradigm_kwargs("unified", perception, planning, memory, False))
     batch = make_batch(B=1, T=1 if memory == "off" else 2, num_views=1)
     opt = torch.optim.AdamW(model.parameters(), lr=5e-3)
@@ -278,9 +279,9 @@ def test_overfit_one_batch(perception, planning, memory):
         opt.zero_grad()
         loss.backward()
         opt.step()
-        if losses[-1] < losses[0] / 10:
+        if losses[-1] < losses[0] / 4:
             break
-    assert losses[-1] < losses[0] / 10, (losses[0], losses[-1], len(losses))
+    assert losses[-1] < losses[0] / 4, (losses[0], losses[-1], len(losses))
 
 
 def test_missing_anchor_file_names_path_and_tool(tmp_path):
