@@ -1,16 +1,21 @@
 """Bench2Drive loader: clip folders ``{Scenario}_{Town}_Route{id}_Weather{id}`` with ``anno/%05d.json.gz`` at 10 Hz
-(sampled every 5th frame, 2 Hz, as Bench2DriveZoo) and ``camera/rgb_*/%05d.jpg``.
+(sampled every 5th frame, 2 Hz, as Bench2DriveZoo) and ``camera/rgb_*/%05d.jpg``, read as Bench2Drive's collector
+writes them (``tools/data_collect.py``) and as Bench2DriveZoo's converter reads them (``mmcv/datasets/prepare_B2D.py``).
 
 Axes. CARLA is left-handed (x forward, y right, z up; yaw in degrees, clockwise seen from above). We flip y
 (``L = diag(1, -1, 1)``): a CARLA point (x, y, z) is (x, -y, z) here and a CARLA yaw of +90 degrees (facing
-+y_carla, i.e. to the right) is -pi/2. Poses/matrices M in CARLA axes become L M L. The ego pose is
-(x, -y, z_ego) with yaw = pi/2 - theta (IMU compass; NaN -> pi, as the Zoo), z_ego from the ego box.
++y_carla, i.e. to the right) is -pi/2. Poses/matrices M in CARLA axes become L M L.
+Ego pose: the vehicle origin, ``L inv(world2ego) L`` of the ego box (the actor transform, as the converter's
+``world2ego``; its boxes, ego futures and map are all in frames fixed to that transform). The anno ``x, y`` is
+not used: the collector writes the GNSS position there, and its GNSS is mounted 1.4 m behind the vehicle origin.
 Cameras: ``cam2ego`` in the anno is UE4 camera axes (x forward, y right, z up) -> CARLA ego axes, so ours is
 L @ cam2ego @ C with C the OpenCV -> UE4 camera axes swap (``stand_to_ue4_rotate``).
 Boxes: ``center`` + ``extent`` (half sizes: x length, y width, z height); heading from ``world2vehicle`` /
-``world2ped`` (the anno's ``rotation`` is wrong for static vehicles) with ``rotation[2]`` as fallback.
-Velocity: vehicles ``speed`` along their heading; walkers (speed always 0 in CARLA) from the displacement to
-the next 10 Hz frame. Traffic lights/signs are not agents. Commands: ``command_near`` (RoadOption) -> Command.
+``world2ped`` / ``world2sign`` with ``rotation[2]`` as fallback. Boxes more than 10 m above or below the ego are
+dropped (the converter's ``FILTER_Z_SHRESHOLD``); its camera-visibility filter needs the depth images and is not
+reproduced. Classes: see ``agent_class``. Velocity as the converter: vehicles ``speed`` along their heading;
+walkers (CARLA reports no walker speed) the displacement from the previous 10 Hz frame x 10 along their heading;
+props none. Commands: ``command_near`` (RoadOption) -> Command.
 Map (optional): ``maps_root/<Town>.npz`` with ``<class>_points`` (M, 2) CARLA world xy and ``<class>_offsets``
 (K + 1,) polyline starts, for class in MAP_CLASSES; without it the map task is disabled.
 """
@@ -26,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from united.data.geometry import pose_matrix, rotate_vectors, transform_boxes, wrap_angle
+from united.data.geometry import rotate_vectors, transform_boxes, transform_points, wrap_angle
 from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Agents, Cameras, Command, EgoState, Frame, MapData
 from united.data.sources import (DEFAULT_BEV_RANGE, DataError, SkipCounter, SkippingSource, TrackFrame,
                                  agent_futures, crop_lines, ego_future, jpeg_hw, read_image, require, warn_once)
@@ -39,11 +44,21 @@ CV_TO_UE4 = np.array([[0.0, 0, 1, 0], [1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]]
 # CARLA RoadOption -> Command: lane follow counts as straight, lane changes as their side.
 ROAD_OPTION = {-1: Command.UNKNOWN, 1: Command.LEFT, 2: Command.RIGHT, 3: Command.STRAIGHT, 4: Command.STRAIGHT,
                5: Command.LEFT, 6: Command.RIGHT}
-# Vehicle ``base_type`` -> AGENT_CLASSES (vans are cars as in nuScenes).
+# Driving vehicles: ``base_type`` -> AGENT_CLASSES (vans are cars as in nuScenes).
 VEHICLE_CLASS = {"car": "car", "van": "car", "truck": "truck", "bus": "bus", "motorcycle": "motorcycle",
                  "bicycle": "bicycle"}
-ANNO_KEYS = ("x", "y", "theta", "speed", "acceleration", "command_near", "bounding_boxes", "sensors")
-BOX_KEYS = ("class", "id", "center", "extent")
+# Parked vehicles (``state: static``) carry no base_type; their ``type_id`` is the mesh path, kept by the collector
+# when it names one of these folders (``get_actor_filter_vehicle``); checked in this order ("Car" is also in
+# "Carla", so the path is read after "/Game/Carla/").
+PARKED_CLASS = {"Truck": "truck", "Bus": "bus", "Motorcycle": "motorcycle", "Bicycle": "bicycle", "Car": "car"}
+# ``class: traffic_sign`` entries are the collector's speed limits, stops, yields, warnings, debris and cones
+# (``get_actor_filter_traffic_sign``). The Zoo's NameMapping: cones and warning props -> traffic_cone; debris ->
+# "others", never evaluated; signs have no AGENT_CLASSES class.
+PROP_CONE = ("cone", "warning")
+NOT_AGENTS = ("traffic.speed_limit", "traffic.stop", "traffic.yield", "static.prop.dirtdebris")
+MAX_DZ = 10.0
+ANNO_KEYS = ("speed", "acceleration", "command_near", "bounding_boxes", "sensors")
+BOX_KEYS = ("class", "id", "location", "center", "extent")
 
 
 def carla_yaw(deg: float) -> float:
@@ -52,17 +67,23 @@ def carla_yaw(deg: float) -> float:
 
 
 def agent_class(box: dict, where: str) -> str | None:
-    """AGENT_CLASSES name of a box; None for non-agents (lights, signs, the ego); DataError when unknown."""
-    kind = box["class"]
-    if kind in ("ego_vehicle", "traffic_light", "traffic_sign"):
+    """AGENT_CLASSES name of a box; None for non-agents (the ego, lights, signs, debris); DataError when unknown."""
+    kind, type_id = box["class"], str(box.get("type_id", ""))
+    if kind in ("ego_vehicle", "traffic_light"):
         return None
     if kind == "walker":
         return "pedestrian"
-    type_id = str(box.get("type_id", ""))
-    if kind == "vehicle" and type_id.startswith("static.prop"):  # parked props: cones vs other barriers
-        return "traffic_cone" if "cone" in type_id else "barrier"
-    if kind == "vehicle" and box.get("base_type") in VEHICLE_CLASS:
+    if kind == "vehicle" and box.get("state") == "static":
+        mesh = type_id.split("/Game/Carla/")[-1]
+        found = next((name for folder, name in PARKED_CLASS.items() if folder in mesh), None)
+        if found:
+            return found
+    elif kind == "vehicle" and box.get("base_type") in VEHICLE_CLASS:
         return VEHICLE_CLASS[box["base_type"]]
+    if kind == "traffic_sign" and any(p in type_id for p in PROP_CONE):
+        return "traffic_cone"
+    if kind == "traffic_sign" and type_id.startswith(NOT_AGENTS):
+        return None
     raise DataError(f"{where}: box id {box.get('id')} has unknown class '{kind}' / base_type "
                     f"'{box.get('base_type')}' (type_id '{type_id}')")
 
@@ -137,9 +158,9 @@ class Bench2DriveSource(SkippingSource):
             raise DataError(f"{folder}: clip has {len(kept)} frames at 2 Hz, shorter than the history window "
                             f"({self.min_frames} frames, option min_frames)")
         self._clips[name], self._frames[name] = folder, kept
-        for r in kept:  # validate keys and class names up front
-            anno = self._anno(name, r)
-            for b in anno["bounding_boxes"]:
+        for r in kept:  # validate keys, the ego pose and class names up front
+            self._ego2global(name, r)
+            for b in self._anno(name, r)["bounding_boxes"]:
                 agent_class(b, str(self._anno_path(name, r)))
 
     def _anno_path(self, scene: str, raw: int) -> Path:
@@ -159,11 +180,11 @@ class Bench2DriveSource(SkippingSource):
         return anno
 
     def _ego2global(self, scene: str, raw: int) -> np.ndarray:
-        a = self._anno(scene, raw)
-        theta = np.pi if a["theta"] is None or np.isnan(a["theta"]) else a["theta"]
-        ego_box = next((b for b in a["bounding_boxes"] if b["class"] == "ego_vehicle"), None)
-        z = ego_box["location"][2] if ego_box and "location" in ego_box else 0.0
-        return pose_matrix(a["x"], -a["y"], float(wrap_angle(np.pi / 2 - theta)), z)
+        where = f"{self._anno_path(scene, raw)}: bounding_boxes"
+        box = _ego_box(self._anno(scene, raw), where)
+        if "world2ego" not in box:
+            raise DataError(f"{where}: the ego_vehicle box has no field 'world2ego'")
+        return L @ np.linalg.inv(np.asarray(box["world2ego"], np.float64)) @ L
 
     def _command(self, anno: dict, scene: str, raw: int) -> Command:
         if anno["command_near"] not in ROAD_OPTION:
@@ -185,49 +206,51 @@ class Bench2DriveSource(SkippingSource):
         return Cameras(CAMERAS, np.stack([np.asarray(c["intrinsic"], np.float32) for c in cams]),
                        cam2ego.astype(np.float32), tuple(int(s) for s in size), images, paths)
 
+    @functools.lru_cache(maxsize=64)
     def _global_boxes(self, scene: str, raw: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
-        """Agents of a raw frame in our global axes: boxes (N, 7), velocity (N, 2), labels, ids, walker flags."""
+        """Agents of a raw frame in our global axes: boxes (N, 7), speeds (N,), labels, ids, walker flags."""
         where = str(self._anno_path(scene, raw))
-        rows, vel, labels, ids, walker = [], [], [], [], []
-        for b in self._anno(scene, raw)["bounding_boxes"]:
+        anno = self._anno(scene, raw)
+        ego_z = _ego_box(anno, f"{where}: bounding_boxes")["location"][2]
+        rows, speed, labels, ids, walker = [], [], [], [], []
+        for b in anno["bounding_boxes"]:
             name = agent_class(b, where)
-            if name is None:
+            if name is None or abs(b["location"][2] - ego_z) > MAX_DZ:
                 continue
             cx, cy, cz = b["center"]
             ex, ey, ez = b["extent"]
-            yaw = _heading(b)
-            rows.append([cx, -cy, cz, 2 * ex, 2 * ey, 2 * ez, yaw])
-            vel.append(float(b.get("speed") or 0.0) * np.array([np.cos(yaw), np.sin(yaw)]))
+            rows.append([cx, -cy, cz, 2 * ex, 2 * ey, 2 * ez, _heading(b)])
+            speed.append(float(b.get("speed") or 0.0) if b["class"] == "vehicle" else 0.0)
             labels.append(AGENT_CLASSES.index(name))
             ids.append(int(b["id"]))
             walker.append(b["class"] == "walker")
-        return (np.asarray(rows, np.float64).reshape(-1, 7), np.asarray(vel).reshape(-1, 2),
+        return (np.asarray(rows, np.float64).reshape(-1, 7), np.asarray(speed, np.float64),
                 np.asarray(labels, np.int64), np.asarray(ids, np.int64), walker)
 
-    def _walker_velocity(self, scene: str, raw: int, boxes: np.ndarray, ids: np.ndarray, walker: list
-                         ) -> np.ndarray:
-        """Global (N, 2) displacement x 10 Hz to the next raw frame for walkers (zero when unseen there)."""
-        vel = np.zeros((len(ids), 2))
-        if not any(walker) or not self._anno_path(scene, raw + 1).is_file():
-            return vel
-        nb, _, _, nid, _ = self._global_boxes(scene, raw + 1)
-        pos = {int(i): b[:2] for i, b in zip(nid, nb)}
+    def _walker_speed(self, scene: str, raw: int, boxes: np.ndarray, ids: np.ndarray, walker: list) -> np.ndarray:
+        """(N,) walker speeds: displacement from the previous raw frame x 10 Hz (0 where unseen there), as the
+        converter (the first frame of a clip has no previous one)."""
+        speed = np.zeros(len(ids))
+        if not any(walker) or raw == 0 or not self._anno_path(scene, raw - 1).is_file():
+            return speed
+        pb, _, _, pid, _ = self._global_boxes(scene, raw - 1)
+        pos = {int(i): b[:2] for i, b in zip(pid, pb)}
         for k, (i, is_walker) in enumerate(zip(ids, walker)):
             if is_walker and int(i) in pos:
-                vel[k] = (pos[int(i)] - boxes[k, :2]) * RAW_HZ
-        return vel
+                speed[k] = np.linalg.norm(boxes[k, :2] - pos[int(i)]) * RAW_HZ
+        return speed
 
     def _agents(self, scene: str, raws: list[int], index: int, ego2globals: np.ndarray) -> Agents:
-        boxes, vel, labels, ids, walker = self._global_boxes(scene, raws[index])
+        boxes, speed, labels, ids, walker = self._global_boxes(scene, raws[index])
         if not len(boxes):
             return Agents.empty()
-        vel = np.where(np.asarray(walker)[:, None], self._walker_velocity(scene, raws[index], boxes, ids, walker), vel)
+        speed = np.where(walker, self._walker_speed(scene, raws[index], boxes, ids, walker), speed)
+        vel = speed[:, None] * np.stack([np.cos(boxes[:, 6]), np.sin(boxes[:, 6])], 1)
         g2e = np.linalg.inv(ego2globals[index])
-        later = []
-        for r in raws[index + 1:]:
-            b, _, _, i, _ = self._global_boxes(scene, r)
-            later.append(TrackFrame(i, b[:, :2]))
-        fut, valid = agent_futures(ids, later, g2e)
+        # futures by the full 3-D pose, as the converter's world2lidar @ npc2world: centres moved here, not at z = 0
+        later = [TrackFrame(i, transform_points(b[:, :3], g2e)[:, :2])
+                 for b, _, _, i, _ in (self._global_boxes(scene, r) for r in raws[index + 1:])]
+        fut, valid = agent_futures(ids, later, np.eye(4))
         return Agents(transform_boxes(boxes, g2e).astype(np.float32), rotate_vectors(vel, g2e).astype(np.float32),
                       labels, ids, fut, valid)
 
@@ -247,9 +270,16 @@ class Bench2DriveSource(SkippingSource):
         return MapData(lines=lines, line_labels=labels, available=True)
 
 
+def _ego_box(anno: dict, where: str) -> dict:
+    box = next((b for b in anno["bounding_boxes"] if b["class"] == "ego_vehicle"), None)
+    if box is None:
+        raise DataError(f"{where}: no box of class 'ego_vehicle'")
+    return box
+
+
 def _heading(box: dict) -> float:
     """Our global yaw of a CARLA box: from its world->actor matrix when given, else rotation[2]."""
-    for key in ("world2vehicle", "world2ped"):
+    for key in ("world2vehicle", "world2ped", "world2sign"):
         if key in box:
             fwd = np.linalg.inv(np.asarray(box[key], np.float64))[:3, 0]  # actor x axis in CARLA world
             return float(np.arctan2(-fwd[1], fwd[0]))
