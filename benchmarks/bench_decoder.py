@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "model"))
-from test_united import COUNTS, PARADIGMS, make_anchors, make_batch, paradigm_kwargs  # noqa: E402
+from test_united import COUNTS, make_anchors, make_batch, paradigm_kwargs, paradigm_specs  # noqa: E402
 
 from united.model import UniTeD  # noqa: E402
 
@@ -44,7 +44,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     batch = make_batch(B=args.batch, T=args.frames)
     rows = []
-    for name, spec in PARADIGMS.items():
+    for name, spec in paradigm_specs().items():
         torch.manual_seed(0)
         kw = paradigm_kwargs(*spec)
         kw["memory"]["topk"] = {"agent": 4, "map": 2, "plan": 2}
@@ -62,7 +62,7 @@ def main() -> None:
         priors = {k: model.anchor(k) for k in model.plan_tasks}
         loss_s = median_time(lambda: model.criterion(blocks, batch, priors), args.repeats)
         rows.append((name, spec, step_s, loss_s))
-    ref = dict((r[0], r[2]) for r in rows)["t4_id4"]
+    ref = dict((r[0], r[2]) for r in rows)["unitd"]  # = Table 4 ID 4
     print(f"cpu preset, C=64, L=2, 2 views 32x64, B={args.batch}, T={args.frames}, threads={args.threads}")
     print("| id | layout | perception | planning | memory | ARS | train step (ms) | loss (ms) | loss share | vs t4_id4 |")
     print("|---|---|---|---|---|---|---|---|---|---|")

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-import itertools
+import dataclasses
+import functools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 
 from united.model import UniTeD
 from united.model.presets import get_preset
@@ -134,20 +138,25 @@ def assert_trains(model: UniTeD, batch: dict) -> dict:
     return losses
 
 
-# (layout, perception, planning, memory, ars): Table 4 IDs 0-4, Table 5 IDs 0-4, Table 6 ID 0
-PARADIGMS = {
-    "t4_id0": ("separate", "regression", "regression", "ttm", False),
-    "t4_id1": ("separate", "regression", "diffusion", "ttm", True),
-    "t4_id2": ("unified", "regression", "regression", "ttm", False),
-    "t4_id3": ("unified", "regression", "diffusion", "ttm", True),
-    "t4_id4": ("unified", "diffusion", "diffusion", "ttm", True),
-    "t5_id0": ("unified", "regression", "regression", "off", False),
-    "t5_id1": ("unified", "regression", "regression", "raw", False),
-    "t5_id2": ("unified", "diffusion", "diffusion", "off", True),
-    "t5_id3": ("unified", "diffusion", "diffusion", "raw", True),
-    "t6_id0": ("unified", "diffusion", "diffusion", "ttm", False),
-    "sep_diff_raw": ("separate", "diffusion", "diffusion", "raw", True),
-}
+PARADIGM_DIR = Path(__file__).resolve().parents[2] / "conf" / "paradigm"
+PRESETS = sorted(p.stem for p in PARADIGM_DIR.glob("*.yaml"))
+# not a paper row: the separate layout with diffused perception and the raw queue
+EXTRA_PARADIGMS = {"sep_diff_raw": ("separate", "diffusion", "diffusion", "raw", True)}
+
+
+@functools.cache
+def paradigm_specs() -> dict[str, tuple]:
+    """preset -> (layout, perception, planning, memory, ars) of every conf/paradigm/*.yaml, composed through Hydra
+    as `python -m united.train paradigm=<preset>` composes it."""
+    specs = {}
+    for name in PRESETS:
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(version_base="1.3", config_dir=str(PARADIGM_DIR.parent)):
+            cfg = compose("train", overrides=[f"paradigm={name}"])
+        p = cfg.paradigm
+        specs[name] = (p.layout, p.perception, p.planning, cfg.memory.mode, bool(cfg.ars.enabled))
+    GlobalHydra.instance().clear()
+    return specs
 
 
 def paradigm_kwargs(layout, perception, planning, memory, ars) -> dict:
@@ -155,14 +164,71 @@ def paradigm_kwargs(layout, perception, planning, memory, ars) -> dict:
             "memory": {"mode": memory}, "ars": {"enabled": ars}}
 
 
-@pytest.mark.parametrize("name", sorted(PARADIGMS))
+@pytest.mark.parametrize("name", PRESETS + sorted(EXTRA_PARADIGMS))
 def test_paradigms_train_with_gradients_everywhere(name):
-    model = tiny_model(**paradigm_kwargs(*PARADIGMS[name]))
+    spec = {**paradigm_specs(), **EXTRA_PARADIGMS}[name]
+    model = tiny_model(**paradigm_kwargs(*spec))
     losses = assert_trains(model, make_batch(T=2))
     expected = {"det/cls", "det/box", "det/cns", "det/yns", "map/cls", "map/pts", "motion/cls", "motion/reg",
                 "plan/cls", "plan/reg", "loss"}
     assert set(losses) == expected
-    assert (model.ttm is not None) == (PARADIGMS[name][3] == "ttm")
+    assert (model.ttm is not None) == (spec[3] == "ttm")
+
+
+def warm_up(model: UniTeD, batch: dict, steps: int = 2) -> None:
+    """A few AdamW steps open the adaLN-Zero gates (at initialisation every sublayer is the identity)."""
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-2)
+    for _ in range(steps):
+        opt.zero_grad()
+        model(batch)["loss"].backward()
+        opt.step()
+    opt.zero_grad()
+
+
+def test_separate_layout_plans_from_attached_perception_at_full_depth():
+    """SparseDrive-style separate layout: the planning loss trains the perception decoder (no detach), and each of
+    the two decoders is as deep as the unified one."""
+    model = tiny_model(**paradigm_kwargs("separate", "regression", "diffusion", "off", True))  # no memory path
+    assert [list(d.tasks) for d in model.decoders] == [["agent", "map"], ["plan"]]
+    assert [len(d.blocks) for d in model.decoders] == [TINY["num_blocks"]] * 2
+    batch = make_batch(T=1)
+    warm_up(model, batch)
+    model(batch)["plan/reg"].backward()
+    grads = [p.grad for p in model.decoders[0].parameters() if p.grad is not None]
+    assert grads and max(float(g.abs().max()) for g in grads) > 0
+
+
+def test_separate_perception_reads_no_planning_history():
+    """In the separate layout a change of the planning slots of the memory moves the plan, not the perception."""
+    model = tiny_model(**paradigm_kwargs(*paradigm_specs()["t4_id0"]))  # separate, regression, raw queue
+    batch = make_batch(T=2)
+    warm_up(model, batch)
+    model.eval()
+    with torch.no_grad():
+        readout = model.predict(batch)["memory"].read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
+        frame = model.frame_inputs(batch, model.extract(batch["img"][:, -1:])[0], 1)
+        t = torch.zeros(2, dtype=torch.long)
+        x = model.clean_or_noisy(2, t)  # regression: the clean priors
+        base, _ = model.decode_pass(x, t, frame, readout)
+        q = readout.queries.clone().view(2, readout.num_slots, -1, model.dim)
+        q[:, :, readout.task_slices["plan"]] += 1.0
+        moved, _ = model.decode_pass(x, t, frame, dataclasses.replace(readout, queries=q.flatten(1, 2)))
+    for task in ("agent", "map"):
+        torch.testing.assert_close(moved[-1][task]["anchor"], base[-1][task]["anchor"])
+    assert (moved[-1]["plan"]["anchor"] - base[-1]["plan"]["anchor"]).abs().max() > 1e-6
+
+
+def test_motion_gradients_do_not_reach_the_detection_boxes():
+    """As SparseDrive's get_motion_anchor: the motion trajectories start at the detached box centre."""
+    model = tiny_model()
+    batch = make_batch(T=1)
+    t = model.sample_t(2, "cpu")
+    frame = model.frame_inputs(batch, model.extract(batch["img"][:, -1:])[0], 0)
+    blocks, _ = model.decode_pass(model.clean_or_noisy(2, t), t, frame, None)
+    for out in blocks:
+        box, trajs = out["agent"]["anchor"], out["motion"]["trajs"]
+        assert box.requires_grad and trajs.requires_grad
+        assert torch.autograd.grad(trajs.sum(), box, retain_graph=True, allow_unused=True)[0] is None
 
 
 def test_bench2drive_flavour_trains_and_predicts_path_and_speed():
@@ -213,7 +279,7 @@ def test_predict_calls_decoder_per_timestep_and_backbone_once(steps):
 
 
 def test_regression_paradigm_single_pass_at_t0():
-    model = tiny_model(**paradigm_kwargs(*PARADIGMS["t4_id2"])).eval()
+    model = tiny_model(**paradigm_kwargs(*paradigm_specs()["t4_id2"])).eval()
     dec_calls, t_calls = [], []
     count_calls(model.decoders[0], dec_calls)
     count_calls(model.t_embedder, t_calls)

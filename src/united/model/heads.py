@@ -57,10 +57,14 @@ class MotionHead(nn.Module):
         self.horizon = horizon
 
     def forward(self, q: torch.Tensor, agent_anchor: torch.Tensor) -> dict[str, torch.Tensor]:
-        """q (B, N, C); agent_anchor (B, N, 11) -> trajs (B, N, M, horizon, 2) absolute, logits (B, N, M)."""
+        """q (B, N, C); agent_anchor (B, N, 11) -> trajs (B, N, M, horizon, 2) absolute, logits (B, N, M).
+
+        The box is detached, as SparseDrive's ``get_motion_anchor`` (motion_planning_head.py) detaches the detection
+        prediction it places the motion anchors at: the motion loss trains the offsets, not the detected centre."""
         mq = q[:, :, None] + self.mode_embed.weight                               # (B, N, M, C)
         offsets = self.reg(mq).unflatten(-1, (self.horizon, 2))                 # (B, N, M, horizon, 2)
-        return {"trajs": agent_anchor[:, :, None, None, :2] + offsets, "logits": self.cls(mq).squeeze(-1)}
+        centre = agent_anchor.detach()[:, :, None, None, :2]
+        return {"trajs": centre + offsets, "logits": self.cls(mq).squeeze(-1)}
 
 
 class PointSetHead(nn.Module):

@@ -6,7 +6,11 @@ Choices where the paper is silent (one line each):
   agent anchor is refreshed (with tau_detection); tau_motion has no anchor to act on and is not used.
 - History frames in training reuse the current frame's command and ego status (the batch carries only those).
 - predict() is streaming-only: it processes the current frame; history comes from the carried MemoryBank.
-- In the separate layout both decoders run at every denoising step (planning attends to the fresh perception).
+- Separate layout (Table 4 IDs 0-1), SparseDrive-style: a perception decoder (agent + map), then a planning
+  decoder whose self-attention also reads the perception decoder's final tokens without a detach, as
+  SparseDrive's motion planning head reads the detection / map instance features (motion_planning_head.py),
+  so the planning loss trains perception too; perception reads no planning history. Each decoder has the
+  unified decoder's depth L, so every query passes L blocks in either layout; both run at every denoising step.
 - Memory t of a predicted frame is the last denoising level; TTM's t_cur is the sample's diffusion level.
 - refine_from="anchor" (default): the first block's heads add their offsets to each query's clean anchor, and the
   noisy sample x_t enters through the query embedding and the keypoints. DiffusionDrive adds them to x_t itself
@@ -205,27 +209,38 @@ class UniTeD(nn.Module):
                          for t, a in readout.anchors.items()], dim=2)               # (B, n, K_total, C)
         return Tokens(feat, pos.flatten(1, 2), readout.valid)
 
+    @staticmethod
+    def history_of(memory: Tokens | None, readout, tasks) -> Tokens | None:
+        """The history tokens of `tasks` only, the others masked out: in the separate layout perception reads no
+        planning history (SparseDrive's detection and map heads keep instance banks of their own)."""
+        if memory is None:
+            return None
+        own = torch.zeros(readout.valid.shape[1] // readout.num_slots, dtype=torch.bool, device=memory.valid.device)
+        for task in tasks:
+            own[readout.task_slices[task]] = True
+        return memory._replace(valid=memory.valid & own.repeat(readout.num_slots))
+
     def decode_pass(self, x: dict[str, torch.Tensor], t: torch.Tensor, frame: dict, readout):
         """One denoising pass of every decoder. x: task -> normalised anchors (B, N, ...); t (B,) diffusion level of
         the diffused tasks (regression tasks use t = 0). Returns the per-block outputs and final tokens per task."""
-        B = t.shape[0]
         zero = torch.zeros_like(t)
         cond = {k: self.t_embedder(t if self.diffused(k) else zero) for k in self.tasks}    # task -> (B, C)
         ego = frame["ego_status"] / frame["ego_status"].new_tensor(EGO_STATUS_SCALE)
         plan_extra = (self.command_embed(frame["command"]) + self.ego_embed(ego))[:, None]             # (B, 1, C)
         extra = {k: plan_extra for k in self.plan_tasks}
         memory = self.memory_tokens(readout, t)
-        blocks, tokens, context = None, {}, None
+        blocks, tokens, context, seen = None, {}, None, []
         for dec in self.decoders:
+            seen += dec.tasks  # a decoder reads the history of its own tasks and of the decoders before it
             anchors = {k: self.decode(k, x[k]) for k in dec.tasks}
             refs = ({k: self.decode(k, self.prior(k)).expand_as(anchors[k]) for k in dec.tasks}
                     if self.refine_from == "anchor" else None)
-            outs, final = dec(anchors, cond, frame["features"], frame["ego2img"], self.image_hw, extra, memory,
-                              context, refs)
+            outs, final = dec(anchors, cond, frame["features"], frame["ego2img"], self.image_hw, extra,
+                              self.history_of(memory, readout, seen), context, refs)
             blocks = outs if blocks is None else [{**a, **b} for a, b in zip(blocks, outs)]
             sizes = [x[k].shape[1] for k in dec.tasks]
             tokens.update(zip(dec.tasks, final.feat.split(sizes, dim=1)))
-            context = Tokens(final.feat.detach(), final.pos.detach(), final.valid)
+            context = final  # perception tokens for the planning decoder (separate layout), not detached
         return blocks, tokens
 
     def clean_or_noisy(self, B: int, t: torch.Tensor | int, generator=None) -> dict[str, torch.Tensor]:
