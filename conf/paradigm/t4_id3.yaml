@@ -1,5 +1,5 @@
 # @package _global_
-# Table 4 ID 3: unified, regression perception, diffusion planning.
+# Table 4 ID 3: Uni, Perc Regr, Plan Diff; memory with TTM and ARS as the full model (Table 5 ID 4, Table 6 ID 1).
 paradigm:
   name: t4_id3
   layout: unified

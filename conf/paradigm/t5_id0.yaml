@@ -1,5 +1,5 @@
 # @package _global_
-# Table 5 ID 0: unified regression, no memory.
+# Table 5 ID 0: unified Regr, no memory, TTM "-" (no ARS: nothing diffuses).
 paradigm:
   name: t5_id0
   layout: unified

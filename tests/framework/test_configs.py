@@ -3,11 +3,30 @@
 from __future__ import annotations
 
 import hydra
+import numpy as np
 import pytest
+from omegaconf import OmegaConf
 
 from tests.conftest import CONF, compose_cfg
 
 PARADIGMS = sorted(p.stem for p in (CONF / "paradigm").glob("*.yaml"))
+# The paper's ablation rows as the built network must realise them: (layout, perception, planning, memory, ARS).
+# Memory "raw" is a row's Memory Queue without TTM (Table 5: TTM "-" or not ticked); Table 4 gives memory and ARS no
+# column: its rows keep the full model's (memory with TTM, ARS) where something diffuses, and Table 4 ID 2 is
+# Table 5 ID 1 (the same numbers), so the regression rows take its raw queue and no ARS.
+PAPER_ROWS = {
+    "t4_id0": ("separate", "regression", "regression", "raw", False),  # Table 4 ID 0
+    "t4_id1": ("separate", "regression", "diffusion", "ttm", True),  # Table 4 ID 1
+    "t4_id2": ("unified", "regression", "regression", "raw", False),  # Table 4 ID 2 = Table 5 ID 1
+    "t4_id3": ("unified", "regression", "diffusion", "ttm", True),  # Table 4 ID 3
+    "t5_id0": ("unified", "regression", "regression", "off", False),  # Table 5 ID 0
+    "t5_id1": ("unified", "regression", "regression", "raw", False),  # Table 5 ID 1 = Table 4 ID 2
+    "t5_id2": ("unified", "diffusion", "diffusion", "off", True),  # Table 5 ID 2
+    "t5_id3": ("unified", "diffusion", "diffusion", "raw", True),  # Table 5 ID 3
+    "t6_id0": ("unified", "diffusion", "diffusion", "ttm", False),  # Table 6 ID 0
+    "unitd": ("unified", "diffusion", "diffusion", "ttm", True),  # Table 4 ID 4 = Table 5 ID 4 = Table 6 ID 1
+}
+PAPER_TAU = {"agent": 0.30, "map": 0.45, "plan": 0.30}  # appendix "Inference Details"
 EXPERIMENTS = {  # name -> (system, net preset, cameras, history frames)
     "navsim_v1": ("NavsimSystem", "paper", 8, 3), "navsim_v2": ("NavsimSystem", "paper", 8, 3),
     "bench2drive": ("Bench2DriveSystem", "paper", 6, 3), "nuscenes": ("NuScenesSystem", "paper", 6, 3),
@@ -27,6 +46,43 @@ def test_paradigm_presets_compose(name, tmp_path):
     assert cfg.memory.mode in ("off", "raw", "ttm")  # a bare `off` in YAML would be the boolean False
     assert cfg.paradigm.layout in ("unified", "separate")
     assert {cfg.paradigm.perception, cfg.paradigm.planning} <= {"diffusion", "regression"}
+
+
+@pytest.fixture(scope="module")
+def anchor_files(tmp_path_factory) -> list[str]:
+    """Overrides pointing the anchors at small random files (any count fits the cpu preset's top-k)."""
+    out, g = tmp_path_factory.mktemp("anchors"), np.random.default_rng(0)
+    shapes = {"agent": (12, 11), "map": (6, 20, 2), "plan": (6, 8, 2)}
+    for task, shape in shapes.items():
+        np.save(out / f"{task}.npy", g.uniform(-10, 10, shape).astype(np.float32))
+    return [f"anchors.files.{task}={out / task}.npy" for task in shapes]
+
+
+@pytest.mark.parametrize("name", PARADIGMS)
+def test_paradigm_presets_build_the_paper_rows(name, anchor_files, tmp_path):
+    """Every conf/paradigm preset, composed and instantiated through Hydra, builds its paper row's network."""
+    layout, perception, planning, memory, ars = PAPER_ROWS[name]
+    cfg = compose_cfg("train", [f"paradigm={name}", *anchor_files], tmp_path)
+    net = hydra.utils.instantiate(cfg.model.net)
+    tasks = [list(d.tasks) for d in net.decoders]
+    assert tasks == ([["agent", "map"], ["plan"]] if layout == "separate" else [["agent", "map", "plan"]])
+    assert {len(d.blocks) for d in net.decoders} == {2}  # every decoder as deep as the cpu preset's unified one
+    assert [net.diffused(t) for t in ("agent", "map", "plan")] == [perception == "diffusion"] * 2 + [
+        planning == "diffusion"]
+    assert net.memory_mode == memory and (net.ttm is not None) == (memory == "ttm")
+    assert all((b.temporal_attn is not None) == (memory != "off") for d in net.decoders for b in d.blocks)
+    assert net.ars.thresholds == pytest.approx(PAPER_TAU if ars else dict.fromkeys(PAPER_TAU, 0.0))
+    if "diffusion" not in (perception, planning):
+        assert net.schedule() == [(0, -1)]  # regression: one pass at t = 0
+
+
+def test_identical_paper_rows_are_one_model(tmp_path):
+    """Table 4 ID 2 and Table 5 ID 1 report the same numbers: their presets differ in nothing but the name."""
+    def setup(name):
+        cfg = OmegaConf.to_container(compose_cfg("train", [f"paradigm={name}"], tmp_path), resolve=False)
+        del cfg["paradigm"]["name"], cfg["hydra"]
+        return cfg
+    assert setup("t4_id2") == setup("t5_id1")
 
 
 @pytest.mark.parametrize("name", sorted(EXPERIMENTS))
