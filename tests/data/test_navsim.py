@@ -1,7 +1,14 @@
-"""NAVSIM loader on a fixture log written in the OpenScene format (pickle + JPEGs + nuPlan GeoPackage)."""
+"""NAVSIM loader on a fixture log written in the official layouts (OpenScene pickle + JPEGs + nuPlan map.gpkg).
 
+Golden values (tests/fixtures/golden/navsim/golden.json) were computed by nuplan-devkit's map API and navsim's
+conversion functions on the same fixture (tests/fixtures/golden/navsim/make_golden.py says how); regenerate them
+when the fixture changes."""
+
+import json
 import logging
 import pickle
+import sqlite3
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,9 +17,13 @@ from tests.fixtures import navsim_fixture as fx
 from united.data.clips import ClipDataset
 from united.data.geometry import project_points
 from united.data.navsim import NUM_FUTURE, NUM_HISTORY, NavsimSource, write_navsim_submission
-from united.data.nuplan_map import parse_gpkg_geometry, read_layer
+from united.data.nuplan_map import LAYERS, GeoPackage, NuplanMap, parse_gpkg_geometry
 from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Command
 from united.data.sources import DataError, load_pickle, stable_track_id
+
+
+GOLDEN = json.loads((Path(__file__).parents[1] / "fixtures/golden/navsim/golden.json").read_text())
+TOL = 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +70,7 @@ def test_official_token_list_file_filters(data, tmp_path):
 
 def test_pose_future_path_speed_and_end_of_log(source, scenes):
     f = source.load_frame(scenes[0], 3, with_images=False)
-    np.testing.assert_allclose(f.ego.ego2global, fx.ego2global(3), atol=1e-6)
+    np.testing.assert_allclose(f.ego.ego2global, fx.ego2global_se2(3), atol=1e-6)  # navsim's SE(2) pose
     expected = np.stack([fx.STEP_M * np.arange(1, 9), np.zeros(8), np.zeros(8)], 1)
     np.testing.assert_allclose(f.ego_future.poses, expected, atol=1e-5)
     np.testing.assert_allclose(f.ego_future.path[:, 0], np.arange(1, 21), atol=1e-5)
@@ -91,9 +102,6 @@ def test_agents_classes_tracks_and_futures(source, scenes):
     assert f.agents.track_ids[0] == stable_track_id("trk_car")
     prev = source.load_frame(scenes[0], 2, with_images=False)
     np.testing.assert_array_equal(prev.agents.track_ids, f.agents.track_ids)
-    car = fx.STATIC_CAR_ROAD - [fx.STEP_M * 3, 0]
-    np.testing.assert_allclose(f.agents.boxes[0, :2], car)
-    np.testing.assert_allclose(f.agents.future[0], np.tile(car, (12, 1)), atol=1e-5)  # parked: stays put
     walk = np.stack([8.0 + fx.STEP_M * np.arange(1, 13), np.full(12, -4.0)], 1)
     np.testing.assert_allclose(f.agents.future[1], walk, atol=1e-5)  # moves with the ego
     assert f.agents.future_valid.all()
@@ -102,9 +110,82 @@ def test_agents_classes_tracks_and_futures(source, scenes):
     assert end.agents.future_valid[0].tolist() == [True] + [False] * 11
 
 
+@pytest.mark.parametrize("log_frame", [3, 8])
+def test_ego_future_boxes_and_agent_futures_equal_navsim(source, scenes, log_frame):
+    """SE(2) frames and pyquaternion's heading as navsim converts them; box yaws wrapped (written as -5.8 rad)."""
+    golden = GOLDEN["frames"][str(log_frame)]
+    f = source.load_frame(scenes[0], log_frame, with_images=False)
+    np.testing.assert_allclose(f.ego_future.poses, golden["ego_future"], atol=TOL)
+    np.testing.assert_allclose(f.agents.boxes[:, [0, 1, 6]], golden["boxes_xy_yaw"], atol=TOL)
+    assert (f.agents.boxes[:, 6] >= -np.pi).all() and (f.agents.boxes[:, 6] < np.pi).all()
+    future = np.asarray(golden["agent_future"])
+    valid = future[..., 0] < 1e8  # past the end of the log
+    np.testing.assert_array_equal(f.agents.future_valid, valid)
+    np.testing.assert_allclose(f.agents.future[valid], future[valid], atol=TOL)
+
+
+@pytest.mark.parametrize("log_frame", [3, 8])
+def test_map_centerlines_route_and_speed_limits_equal_the_devkit(source, scenes, log_frame):
+    golden = GOLDEN["frames"][str(log_frame)]
+    m = source.load_frame(scenes[0], log_frame, with_images=False).map
+    ids = m.centerline_ids.tolist()
+    for lane_id, pts in golden["baselines"].items():
+        np.testing.assert_allclose(m.centerlines[ids.index(int(lane_id))], pts, atol=TOL)
+    for lane_id, ring in golden["lane_polygons"].items():
+        if int(lane_id) < 100:  # lanes; connector surfaces come from their own layer
+            assert any(np.allclose(p, ring, atol=TOL) for p in m.polygons["lane"])
+    route = np.asarray(golden["route"])
+    route = route[np.r_[True, np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1) > 1e-6]]  # shared joints once
+    np.testing.assert_allclose(m.route, route, atol=TOL)
+    assert {str(b): sorted(str(i) for i, r in zip(ids, m.centerline_roadblock_ids) if r == b)
+            for b in m.route_roadblock_ids} == GOLDEN["route_lanes"]
+    assert m.route_roadblock_ids.tolist() == [10, 20, 11]
+    assert sorted(m.route_lane_ids.tolist()) == sorted(int(i) for i in GOLDEN["speed_limits"])
+    for lane_id, limit in GOLDEN["speed_limits"].items():
+        got = m.centerline_speed_limits[ids.index(int(lane_id))]
+        assert np.isnan(got) if limit is None else got == pytest.approx(limit, abs=TOL)
+        assert m.centerline_roadblock_ids[ids.index(int(lane_id))] == int(GOLDEN["roadblock_of"][lane_id])
+
+
+def test_layers_are_reprojected_to_the_meta_crs(data):
+    gpkg = next(data["maps"].rglob("map.gpkg"))
+    con = sqlite3.connect(gpkg)
+    srs = {r[0] for r in con.execute("SELECT srs_id FROM gpkg_geometry_columns")}
+    con.close()
+    assert srs == {4326}  # stored as longitude / latitude, as the nuPlan maps
+    pkg = GeoPackage(gpkg)
+    try:
+        crossing = pkg.layer("crosswalks")[0]["geometry"]
+    finally:
+        pkg.close()
+    np.testing.assert_allclose(np.asarray(crossing.exterior.coords), GOLDEN["crosswalk_utm"], atol=TOL)
+
+
+def test_devkit_layer_names_are_read(data):
+    assert set(LAYERS.values()) >= {"lane_groups_polygons", "lane_group_connectors", "lanes_polygons",
+                                    "gen_lane_connectors_scaled_width_polygons", "baseline_paths"}
+    nuplan = NuplanMap(next(data["maps"].rglob("map.gpkg")))
+    assert sorted(nuplan.block_ids) == [10, 11, 20]
+    assert nuplan.lanes_of[10] == [1, 2] and nuplan.successors[1] == [100]
+
+
+def test_map_without_meta_crs_or_with_unknown_roadblock_is_an_error(data, tmp_path, source, scenes):
+    broken = tmp_path / "map.gpkg"
+    broken.write_bytes(next(data["maps"].rglob("map.gpkg")).read_bytes())
+    con = sqlite3.connect(broken)
+    con.execute("DELETE FROM meta WHERE key='projectedCoordSystem'")
+    con.commit()
+    con.close()
+    with pytest.raises(DataError, match="meta.*projectedCoordSystem"):
+        NuplanMap(broken)
+    nuplan = NuplanMap(next(data["maps"].rglob("map.gpkg")))
+    with pytest.raises(DataError, match="frame 7: field 'roadblock_ids' has roadblock 99"):
+        nuplan.query(fx.ego2global_se2(0), ["10", "99"], [], where="log.pkl frame 7")
+
+
 def test_map_from_geopackage(source, scenes):
     m = source.load_frame(scenes[0], 3, with_images=False).map  # ego at road x = 7.5
-    assert m.available
+    assert m.available and len(m.centerlines) == len(m.centerline_roadblock_ids) == len(m.centerline_speed_limits)
     kinds = {MAP_CLASSES[k] for k in m.line_labels}
     assert kinds == set(MAP_CLASSES)
     divider = [l for l, k in zip(m.lines, m.line_labels) if MAP_CLASSES[k] == "lane_divider"]
@@ -130,8 +211,10 @@ def test_without_maps_the_map_task_is_disabled(data, caplog, monkeypatch):
 
 
 def test_gpkg_header_is_parsed(data):
-    rows = read_layer(next(data["maps"].rglob("map.gpkg")), "crosswalks")
-    assert rows[0]["geometry"].geom_type == "Polygon" and rows[0]["geometry"].area == pytest.approx(28.0)
+    pkg = GeoPackage(next(data["maps"].rglob("map.gpkg")))
+    rows = pkg.layer("crosswalks")
+    pkg.close()
+    assert rows[0]["geometry"].geom_type == "Polygon" and rows[0]["geometry"].area == pytest.approx(28.0, abs=1e-3)
     with pytest.raises(DataError, match="magic"):
         parse_gpkg_geometry(b"XX" + b"\0" * 30, "test")
 
@@ -144,6 +227,12 @@ def rewrite(data, tmp_path, edit):
     (tmp_path / "navsim_logs" / "mini" / f"{fx.LOG}.pkl").write_bytes(pickle.dumps(frames))
     (tmp_path / "sensor_blobs").symlink_to(data["root"] / "sensor_blobs")
     return tmp_path
+
+
+def test_las_vegas_is_the_strip_map(data, tmp_path):
+    root = rewrite(data, tmp_path, lambda fr: [f.__setitem__("map_location", "las_vegas") for f in fr])
+    src = NavsimSource(str(root), split_logs={"train": "mini"}, maps_root=str(data["maps"]))
+    assert src.load_frame(src.scenes("train")[0], 3, with_images=False).map.available
 
 
 def test_unknown_class_names_file_frame_and_name(data, tmp_path):

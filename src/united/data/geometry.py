@@ -19,6 +19,26 @@ def pose_matrix(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
     return m
 
 
+def yaw_of(matrix: np.ndarray) -> float:
+    """Heading of a (4, 4) pose: arctan2(R[1, 0], R[0, 0]), the yaw of pyquaternion's ``yaw_pitch_roll`` (z-y'-x'')."""
+    return float(np.arctan2(matrix[1, 0], matrix[0, 0]))
+
+
+def quaternion_yaw(q_wxyz) -> float:
+    """Heading as navsim and OpenScene's writer take it from a w, x, y, z quaternion: pyquaternion's
+    ``yaw_pitch_roll[0]`` = arctan2(2 (w z - x y), 1 - 2 (y^2 + z^2)). With both pitch and roll this differs from
+    the yaw of the rotation matrix (its x y term has the other sign); the official poses use this one."""
+    w, x, y, z = np.asarray(q_wxyz, np.float64) / np.linalg.norm(q_wxyz)
+    return float(np.arctan2(2 * (w * z - x * y), 1 - 2 * (y * y + z * z)))
+
+
+def planar_pose(matrix: np.ndarray, yaw: float | None = None) -> np.ndarray:
+    """(4, 4) SE(2) part of a pose: its x, y and heading (``yaw``, by default that of the matrix), pitch and roll
+    dropped, its height kept. navsim moves every 2-D point with such a pose (``StateSE2``)."""
+    m = np.asarray(matrix, np.float64)
+    return pose_matrix(m[0, 3], m[1, 3], yaw_of(m) if yaw is None else yaw, m[2, 3])
+
+
 def relative_pose(src2global: np.ndarray, dst2global: np.ndarray) -> np.ndarray:
     """(4, 4) transform taking points of frame ``src`` into frame ``dst``."""
     return np.linalg.inv(dst2global) @ src2global

@@ -7,9 +7,23 @@ num_frames - n_future)) with n_hist = 3 and n_future = future_frames (default 8,
 official token. ``load_frame`` serves all 14 window frames, and every future target is computed from the whole
 log. One window per scene also resets streaming memory per sample, which is what NAVSIM allows (4 input frames).
 
-Conventions: "lidar" in ``sensor2lidar_*`` is the ego (rear-axle) frame (nuPlan camera extrinsics are relative
-to the ego; navsim issue #71), so ``sensor2lidar`` is used as ``cam2ego``. ``anns.gt_boxes`` and
-``gt_velocity_3d`` are in the ego frame. Logs are read with ``SafeUnpickler`` (numpy arrays and builtins only).
+Conventions, as navsim reads the OpenScene pickle (navsim/common/dataclasses.py, navsim_scenario_utils.py; writer:
+OpenScene DriveEngine/process_data/create_openscene_metadata.py):
+
+* Poses are SE(2): ``(x, y) = ego2global_translation[:2]``, heading = ``Quaternion(ego2global_rotation)
+  .yaw_pitch_roll[0]`` (pyquaternion's formula, ``quaternion_yaw``); ``ego2global`` is that planar pose (at the
+  logged height). Ego future, agent futures and
+  the map are moved between frames with it (``convert_absolute_to_relative_se2_array``; boxes go to the world by
+  ``gt_boxes_oriented_box``: rotate by the ego heading, add the ego x, y).
+* ``anns.gt_boxes`` = ego-frame x, y, z, length, width, height, heading; the writer stores the heading as
+  ``box yaw - ego yaw`` unwrapped, we wrap it. ``gt_velocity_3d[:2]`` = ego-frame vx, vy (navsim rotates them by
+  the ego heading only). ``ego_dynamic_state`` = rear-axle vx, vy, ax, ay in the ego frame. ``timestamp`` in us.
+  ``traffic_lights`` = (lane connector id, is red). ``map_location`` 'las_vegas' is 'us-nv-las-vegas-strip'
+  (``NavSimScenario``).
+* "lidar" in ``sensor2lidar_*`` is the ego (rear-axle) frame (nuPlan camera extrinsics are relative to the ego;
+  navsim issue #71), so ``sensor2lidar`` is used as ``cam2ego``; ``distortion`` is not applied (navsim neither).
+
+Logs are read with ``SafeUnpickler`` (numpy arrays and builtins only).
 """
 
 from __future__ import annotations
@@ -23,12 +37,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from united.data.geometry import transform_points
+from united.data.geometry import pose_matrix, quaternion_yaw, transform_points, wrap_angle
 from united.data.nuplan_map import NuplanMap, find_gpkg
 from united.data.schema import (AGENT_CLASSES, EGO_FUTURE_STEPS, Agents, Cameras, Command, EgoState, Frame,
                                 MapData)
 from united.data.sources import (DEFAULT_BEV_RANGE, DataError, SkipCounter, SkippingSource, TrackFrame,
-                                 agent_futures, ego_future, jpeg_hw, load_pickle, quaternion_to_matrix, read_image,
+                                 agent_futures, ego_future, jpeg_hw, load_pickle, read_image,
                                  require, rigid, stable_track_id, warn_once, window_starts)
 
 CAMERAS = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
@@ -41,6 +55,7 @@ FRAME_KEYS = ("token", "timestamp", "log_name", "map_location", "roadblock_ids",
               "ego2global_translation", "ego2global_rotation", "ego_dynamic_state", "driving_command")
 CAM_KEYS = ("data_path", "sensor2lidar_rotation", "sensor2lidar_translation", "cam_intrinsic")
 ANN_KEYS = ("gt_boxes", "gt_names", "gt_velocity_3d", "track_tokens")
+MAP_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}  # NavSimScenario.__init__
 PDM_INPUTS = ("drivable_area", "lane", "lane_connector", "intersection", "route centreline", "red_light")
 
 
@@ -125,7 +140,8 @@ class NavsimSource(SkippingSource):
                        np.asarray(f["ego_dynamic_state"][2:4], np.float32), _command(f, self._log_path(w.log)))
         frame = Frame(token=str(f["token"]), scene=scene, index=index, timestamp=float(f["timestamp"]) * 1e-6,
                       cameras=self._cameras(f, w.log, with_images), ego=ego,
-                      agents=self._agents(frames, ego2globals, i, w.log), map=self._map(f, ego2globals[i]),
+                      agents=self._agents(frames, ego2globals, i, w.log),
+                      map=self._map(f, ego2globals[i], f"{self._log_path(w.log)} frame {i}"),
                       ego_future=future)
         return frame.validate(source=str(self._log_path(w.log)))
 
@@ -167,8 +183,9 @@ class NavsimSource(SkippingSource):
 
     @functools.lru_cache(maxsize=32)
     def _poses(self, log: str) -> np.ndarray:
-        """(N, 4, 4) rear-axle ego2global of every frame of the log."""
-        return np.stack([rigid(quaternion_to_matrix(f["ego2global_rotation"]), f["ego2global_translation"])
+        """(N, 4, 4) SE(2) rear-axle ego2global of every frame of the log (navsim's ``StateSE2`` ego pose)."""
+        return np.stack([pose_matrix(*np.asarray(f["ego2global_translation"], np.float64)[:2],
+                                     quaternion_yaw(f["ego2global_rotation"]), float(f["ego2global_translation"][2]))
                          for f in self._frames(log)])
 
     # ------------------------------------------------------------ frame parts
@@ -195,16 +212,16 @@ class NavsimSource(SkippingSource):
         fut, valid = agent_futures(tids, later, np.linalg.inv(ego2globals[i]))
         return Agents(boxes.astype(np.float32), vel.astype(np.float32), labels, tids, fut, valid)
 
-    def _map(self, f: dict, ego2global: np.ndarray) -> MapData:
+    def _map(self, f: dict, ego2global: np.ndarray, where: str) -> MapData:
         if not self.maps_root:
             warn_once("navsim-no-map", "NAVSIM: NUPLAN_MAPS_ROOT / maps_root not set: map task disabled and PDM "
                       f"inputs missing ({', '.join(PDM_INPUTS)})")
             return MapData(available=False)
-        loc = str(f["map_location"])
+        loc = MAP_ALIASES.get(str(f["map_location"]), str(f["map_location"]))
         if loc not in self._maps:
             self._maps[loc] = NuplanMap(find_gpkg(Path(self.maps_root), loc))
         red = [int(lc) for lc, is_red in f["traffic_lights"] if bool(is_red)]
-        return self._maps[loc].query(ego2global, list(f["roadblock_ids"]), red, self.bev_range)
+        return self._maps[loc].query(ego2global, list(f["roadblock_ids"]), red, self.bev_range, where)
 
 
 def check_frame(f: dict, where: str, blobs: Path) -> None:
@@ -235,7 +252,8 @@ def _annotations(f: dict, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarra
     unknown = [n for n in names if n not in CLASS_MAP]
     if unknown:
         raise DataError(f"{where}: field 'anns.gt_names' has unknown class name '{unknown[0]}'")
-    boxes = np.asarray(anns["gt_boxes"], np.float64).reshape(-1, 7)
+    boxes = np.asarray(anns["gt_boxes"], np.float64).reshape(-1, 7).copy()
+    boxes[:, 6] = wrap_angle(boxes[:, 6])  # the writer stores box yaw - ego yaw, unwrapped
     labels = np.asarray([AGENT_CLASSES.index(CLASS_MAP[n]) for n in names], np.int64)
     tids = np.asarray([stable_track_id(str(t)) for t in anns["track_tokens"]], np.int64)
     vel = np.asarray(anns["gt_velocity_3d"], np.float64).reshape(-1, 3)[:, :2]

@@ -128,10 +128,6 @@ def rigid(rotation: np.ndarray, translation) -> np.ndarray:
     return m
 
 
-def yaw_of(matrix: np.ndarray) -> float:
-    return float(np.arctan2(matrix[1, 0], matrix[0, 0]))
-
-
 # ---------------------------------------------------------------- ego targets
 
 def ego_future(ego2globals: np.ndarray, index: int) -> EgoFuture:
