@@ -78,7 +78,7 @@ class DecoderBlock(nn.Module):
         return masked_attention(self.temporal_attn, h + pos, memory.feat + memory.pos, memory.feat, memory.valid)
 
     def _unified(self, h, pos, context: Tokens | None):
-        """All-to-all self-attention over every task query (plus detached context tokens if given)."""
+        """All-to-all self-attention over every task query (plus the context tokens if given)."""
         q, v = h + pos, h
         if context is None:
             return self.self_attn(q, q, v, need_weights=False)[0]
