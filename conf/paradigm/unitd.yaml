@@ -1,7 +1,5 @@
 # @package _global_
-# UniTeD (Table 4 ID 4 = Table 5 ID 4 = Table 6 ID 1): unified layout, diffusion perception and planning; memory
-# and ARS come from their own groups (defaults: memory=ttm, ars=paper), so `memory=raw` or `ars=off` still apply.
-# The ablation presets (t4_*, t5_*, t6_*) pin memory and ARS to their table row.
+# Table 4 ID 4 = Table 5 ID 4 = Table 6 ID 1 (UniTeD); memory and ARS from their groups (memory=ttm, ars=paper).
 paradigm:
   name: unitd
   layout: unified
