@@ -44,7 +44,8 @@ def test_driving_into_a_stopped_car_is_an_at_fault_collision():
 def test_being_rear_ended_is_not_at_fault():
     clip = straight_clip(ego_speed=5.0, agents=[AgentSpec(1, -9.0, 0.0, vx=12.0)])
     r = score(clip, line(5.0))
-    assert r.nc == 1.0 and r.ttc == 1.0
+    # navsim's TTC does not inherit NC's not-at-fault tokens: the car that drives through the ego is caught ahead
+    assert r.nc == 1.0 and r.ttc == 0.0
 
 
 def test_hitting_a_static_cone_scores_half():

@@ -1,129 +1,193 @@
-"""PDM-Closed-style reference (navsim PDMClosedPlanner): IDM along the route centerline at five speed
-fractions and three lateral offsets, each simulated, the best by its own PDM score kept.
+"""PDM-Closed reference as navsim v1.1 builds it for the metric cache (pdm_planner/: abstract_pdm_closed_planner.py,
+proposal/pdm_generator.py, proposal/batch_idm_policy.py, observation/pdm_observation.py, utils/pdm_path.py).
 
-Approximations (the paper and the schema are silent): the lead object is found by projecting object
-outlines onto the centerline (corridor = ego width around each offset) instead of shapely corridor
-queries, and the target speed is the 15 m/s fallback since the schema carries no speed limits."""
+Paths: the route centerline and its copies shifted by -1 m and +1 m along each point's normal, in that order.
+Per path, five IDM policies (0.2 .. 1.0 of the starting lane's speed limit, 15 m/s without one) are unrolled at
+10 Hz against a constant-velocity forecast of the objects present now and the red on-route connectors (as
+obstacles). The 15 proposals are simulated and scored (v1) against that forecast; the best proposal's IDM poses
+(not its simulation) are the reference that the scorer simulates next to the agent."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+import shapely
+import shapely.ops
 
-from .common import DT, EGO_FRONT_LENGTH, EGO_WIDTH, NUM_POSES, STATE_DIM
-from .geometry import box_coords, interpolate_polyline, project_on_polyline
+from .common import DT, EGO_LENGTH, EGO_WIDTH, NUM_POSES, STATE_DIM
+from .geometry import box_coords, ego_coords
 from .scenario import PDMScenario, Tracks
-from .simulation import simulate
 
 SPEED_FRACTIONS = np.array([0.2, 0.4, 0.6, 0.8, 1.0])
-LATERAL_OFFSETS = np.array([-1.0, 0.0, 1.0])
+LATERAL_OFFSETS = (0.0, -1.0, 1.0)  # the centerline first, then the lateral_offsets [-1, 1] of the cache
 FALLBACK_SPEED = 15.0  # m/s
 MIN_GAP, HEADWAY, ACCEL_MAX, DECEL_MAX = 1.0, 1.5, 1.5, 3.0  # m, s, m/s^2, m/s^2
-IDM_DELTA = 4.0
-CROP_AHEAD = 100.0  # m of centerline kept ahead of the ego: 4 s at 15 m/s plus margin
+IDM_EXPONENT = 10  # BatchIDMPolicy.propagate's acceleration exponent
+LEAD_UPDATE = 2  # PDMGenerator leading_agent_update_rate: the lead is re-selected at even steps only
+TRAJECTORY_POSES = 50  # the cache's future sampling (5 s) sets the corridor length
+OBSERVATION_RES = 2  # PDMObservation.observation_sample_res of the planner: the forecast moves every 0.2 s
+MAP_RADIUS = 100.0  # m, objects farther from the ego centre are not observed
+FORECAST_STEPS = 52  # observation indices 0 .. 51 (50 samples + resolution)
 
 
-def constant_velocity_tracks(tracks: Tracks, steps: int) -> Tracks:
-    """The objects present now, moved along their heading at their current speed (PDM-Closed's forecast)."""
-    now = np.isfinite(tracks.boxes[0, :, 0])
-    boxes = np.repeat(tracks.boxes[:1, now], steps, 0)  # (S, M, 5)
-    speed = np.repeat(tracks.speed[:1, now], steps, 0)
-    travel = speed * (np.arange(steps) * DT)[:, None]
-    boxes[..., 0] += travel * np.cos(boxes[..., 2])
-    boxes[..., 1] += travel * np.sin(boxes[..., 2])
-    return Tracks([t for t, k in zip(tracks.tokens, now) if k], boxes, speed, tracks.is_agent[now])
+@dataclass
+class Forecast:
+    """Objects of PDMObservation.update: polygons (S, M) at 0.1 s steps, held for OBSERVATION_RES steps."""
+
+    tokens: list[str]
+    polygons: np.ndarray  # (S, M) shapely polygons
+    boxes: Tracks  # the forecast tracks (red lights excluded), for the scorer
+    velocity: np.ndarray  # (M,) speed at t=0: |v| (agents), 0 (static objects, red lights)
+    heading: np.ndarray  # (M,) heading at t=0
+    is_agent: np.ndarray  # (M,) dynamic agents (their velocity projects onto the ego heading)
+    is_red: np.ndarray  # (M,)
+    collided: np.ndarray  # (M,) overlapping the ego at t=0 (red lights: only when the ego lies within)
 
 
-def _obstacles(scenario: PDMScenario, tracks: Tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Objects for the IDM: centres (S, M, 2), outline offsets from the centre (S, M, K, 2), speeds (S, M).
-
-    Tracks first (absent ones parked far away), then the red lights of now as stationary obstacles."""
-    x, y, yaw, length, width = np.moveaxis(np.nan_to_num(tracks.boxes, nan=1e6), -1, 0)
-    centres = np.stack([x, y], -1)
-    offsets = box_coords(np.zeros_like(x), np.zeros_like(y), yaw, length, width)  # (S, M, 4, 2)
-    speed = tracks.speed
+def forecast(scenario: PDMScenario) -> Forecast:
+    """Constant-velocity forecast of the objects present now (PDMObservation.update with PDMObjectManager)."""
+    tr = scenario.tracks
+    now = np.isfinite(tr.boxes[0, :, 0])
+    x, y, yaw, length, width = tr.boxes[0, now].T
+    centre = ego_coords(np.zeros(STATE_DIM))[4]
+    near = np.hypot(x - centre[0], y - centre[1]) <= MAP_RADIUS
+    keep = np.flatnonzero(now)[near]
+    x, y, yaw, length, width = x[near], y[near], yaw[near], length[near], width[near]
+    speed, is_agent = tr.speed[0, keep], tr.is_agent[keep]
+    reversing = np.zeros(len(keep), bool) if tr.reversing is None else tr.reversing[keep]
+    heading = np.where(reversing, yaw + np.pi, yaw)  # the forecast moves along the velocity's side of the heading
+    t = (np.arange(FORECAST_STEPS) // OBSERVATION_RES * OBSERVATION_RES) * DT  # (S,)
+    move = np.where(is_agent, speed, 0.0)[None] * t[:, None]
+    xs, ys = x[None] + move * np.cos(heading)[None], y[None] + move * np.sin(heading)[None]
+    boxes = np.stack([xs, ys, np.broadcast_to(yaw, xs.shape), np.broadcast_to(length, xs.shape),
+                      np.broadcast_to(width, xs.shape)], -1)
+    polygons = shapely.polygons(box_coords(*np.moveaxis(boxes, -1, 0)))  # (S, M)
+    tokens = [tr.tokens[k] for k in keep]
     red = [p for p, on in zip(scenario.red_lights, scenario.red_light_active[0]) if on]
-    if red:  # outlines padded to a common vertex count by repeating the last vertex
-        k = max(len(p) for p in red)
-        outlines = np.stack([np.concatenate([p, np.repeat(p[-1:], k - len(p), 0)]) for p in red])  # (R, k, 2)
-        red_centres = outlines.mean(1)
-        steps = len(centres)
-        offsets = np.concatenate([np.concatenate([offsets, np.repeat(offsets[..., -1:, :], max(k - 4, 0), -2)], -2),
-                                  np.broadcast_to(outlines - red_centres[:, None], (steps, *outlines.shape))], 1)
-        centres = np.concatenate([centres, np.broadcast_to(red_centres, (steps, *red_centres.shape))], 1)
-        speed = np.concatenate([speed, np.zeros((steps, len(red)))], 1)
-    return centres, offsets, speed
+    red_polys = np.array([shapely.Polygon(p) for p in red], dtype=object)
+    ego = shapely.Polygon(ego_coords(np.zeros(STATE_DIM))[:4])
+    collided = np.concatenate([shapely.intersects(polygons[0], ego),
+                               np.array([ego.within(p) for p in red_polys], bool)])
+    all_polys = np.concatenate([polygons, np.broadcast_to(red_polys, (FORECAST_STEPS, len(red)))], 1)
+    n_red = len(red)
+    forecast_tracks = Tracks(tokens, boxes, np.broadcast_to(np.where(is_agent, speed, 0.0), xs.shape).copy(),
+                             is_agent.copy())
+    return Forecast(tokens + [f"red_light_{k}" for k in range(n_red)], all_polys, forecast_tracks,
+                    np.concatenate([np.where(is_agent, speed, 0.0), np.zeros(n_red)]),
+                    np.concatenate([yaw, np.zeros(n_red)]), np.concatenate([is_agent, np.zeros(n_red, bool)]),
+                    np.concatenate([np.zeros(len(tokens), bool), np.ones(n_red, bool)]), collided)
 
 
-def _path_coordinates(line: np.ndarray, centres: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Arc length / lateral offset (S, M, K) of object outlines: the centre is projected exactly, the outline
-    offsets are rotated into the path frame at the centre's foot point (exact on straight stretches)."""
-    s_c, d_c = project_on_polyline(centres, line)
-    heading = interpolate_polyline(line, s_c)[..., 2][..., None]  # (S, M, 1)
-    c, sn = np.cos(heading), np.sin(heading)
-    along = c * offsets[..., 0] + sn * offsets[..., 1]
-    across = -sn * offsets[..., 0] + c * offsets[..., 1]
-    return s_c[..., None] + along, d_c[..., None] + across
+class Path:
+    """PDMPath: linear interpolation of (x, y, unwrapped heading) over the arc length of a discrete path."""
+
+    def __init__(self, poses: np.ndarray):
+        self.poses = poses.copy()
+        self.poses[:, 2] = np.unwrap(poses[:, 2])
+        self.progress = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2], axis=0).T))])
+        self.length = float(self.progress[-1])
+        self.line = shapely.LineString(poses[:, :2])
+
+    def interpolate(self, s: np.ndarray) -> np.ndarray:
+        s = np.clip(s, 1e-5, self.length)
+        out = np.stack([np.interp(s, self.progress, self.poses[:, c]) for c in range(3)], -1)
+        out[..., 2] = np.angle(np.exp(1j * out[..., 2]))
+        return out
+
+    def substring(self, start: float, end: float) -> shapely.LineString:
+        start, end = np.clip([start, end], 0.0, self.length)
+        inside = (start <= self.progress) & (self.progress <= end)
+        if inside.sum() > 1:
+            return shapely.LineString(self.poses[inside, :2])
+        return shapely.ops.substring(self.line, start, end)
+
+    def offset(self, d: float) -> "Path":
+        """parallel_discrete_path: every point moved by ``d`` along its left normal."""
+        h = self.poses[:, 2]
+        return Path(np.stack([self.poses[:, 0] - d * np.sin(h), self.poses[:, 1] + d * np.cos(h), h], -1))
 
 
-def _lead(s: np.ndarray, d: np.ndarray, progress: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Gap from the ego front to the nearest object in the ego-width corridor and its index (-1: none).
-
-    ``s``, ``d``: (M, K) arc length / lateral offset of the object outlines relative to the path; progress (F,)."""
-    in_corridor = (d.max(-1) > -EGO_WIDTH / 2) & (d.min(-1) < EGO_WIDTH / 2)
-    ahead = in_corridor[None] & (s.max(-1)[None] > progress[:, None])  # (F, M), not behind the rear axle
-    gap = np.where(ahead, np.maximum(s.min(-1)[None] - (progress[:, None] + EGO_FRONT_LENGTH), 0.0), np.inf)
-    idx = gap.argmin(-1) if gap.shape[1] else np.zeros(len(gap), np.int64)
-    best = gap[np.arange(len(gap)), idx] if gap.shape[1] else np.full(len(gap), np.inf)
-    return best, np.where(np.isfinite(best), idx, -1)
+def centerline_poses(line: np.ndarray) -> np.ndarray:
+    """(P, 2) points -> (P, 3) with each point's heading that of the segment it starts (the last repeats)."""
+    keep = np.r_[True, np.hypot(*np.diff(line, axis=0).T) > 1e-9]  # a repeated joint has no heading
+    line = line[keep]
+    d = np.diff(line, axis=0)
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    return np.concatenate([line, np.append(heading, heading[-1])[:, None]], 1)
 
 
-def _idm_progress(s_obj: np.ndarray, d_obj: np.ndarray, speeds: np.ndarray, s0: float, v0: float, end: float
-                  ) -> np.ndarray:
-    """(F, T) progress of IDM followers with targets SPEED_FRACTIONS * FALLBACK_SPEED; obstacles (S, M, K)."""
-    target = SPEED_FRACTIONS * FALLBACK_SPEED
-    s, v = np.full(len(target), s0), np.full(len(target), max(v0, 0.0))
-    out = np.zeros((len(target), NUM_POSES + 1))
-    out[:, 0] = s
+def _ego_polygon(pose: np.ndarray) -> shapely.Polygon:
+    state = np.zeros(STATE_DIM)
+    state[:3] = pose
+    return shapely.Polygon(ego_coords(state)[:4])
+
+
+def _unroll(path: Path, fc: Forecast, v0: float, targets: np.ndarray) -> np.ndarray:
+    """(F, 41, 3) IDM poses of one path (PDMGenerator.generate_proposals for one lateral batch)."""
+    n = len(targets)
+    s0 = float(path.line.project(shapely.Point(0.0, 0.0)))
+    progress, velocity = np.full(n, s0), np.full(n, v0)
+    poses = np.zeros((n, NUM_POSES + 1, 3))
+    poses[:, 0] = path.interpolate(np.array([s0]))[0]
+    corridor = path.substring(s0, s0 + abs(targets.max()) * TRAJECTORY_POSES * DT).buffer(
+        EGO_WIDTH / 2, cap_style="square")
+    lead = np.zeros((n, 3))  # progress, velocity, rear length; zero before the first selection (navsim)
     for t in range(1, NUM_POSES + 1):
-        gap, idx = _lead(s_obj[t - 1], d_obj[t - 1], s)
-        v_lead = np.where(idx >= 0, speeds[t - 1][np.maximum(idx, 0)] if speeds.shape[1] else 0.0, 0.0)
-        end_gap = end - (s + EGO_FRONT_LENGTH)  # the end of the route stops the ego like a parked object
-        v_lead = np.where(end_gap < gap, 0.0, v_lead)
-        gap = np.maximum(np.minimum(gap, end_gap), 1e-3)
-        s_star = MIN_GAP + v * HEADWAY + v * (v - v_lead) / (2 * np.sqrt(ACCEL_MAX * DECEL_MAX))
-        accel = ACCEL_MAX * (1 - (v / target) ** IDM_DELTA - (np.maximum(s_star, 0.0) / gap) ** 2)
-        v = np.maximum(v + np.clip(accel, -DECEL_MAX, ACCEL_MAX) * DT, 0.0)
-        s = s + v * DT
-        out[:, t] = s
+        if t % LEAD_UPDATE == 0:
+            lead = _select_leads(path, fc, corridor, t, progress, poses[:, t - 1], lead)
+        s_star = MIN_GAP + velocity * HEADWAY + velocity * (velocity - lead[:, 1]) / (2 * np.sqrt(ACCEL_MAX * DECEL_MAX))
+        gap = np.maximum(lead[:, 0] - progress - lead[:, 2], MIN_GAP)
+        accel = ACCEL_MAX * (1 - (velocity / targets) ** IDM_EXPONENT - (s_star / gap) ** 2)
+        progress, velocity = progress + DT * velocity, velocity + DT * np.clip(accel, -DECEL_MAX, ACCEL_MAX)
+        poses[:, t] = path.interpolate(progress)
+    return poses
+
+
+def _select_leads(path: Path, fc: Forecast, corridor, t: int, progress: np.ndarray, poses: np.ndarray,
+                  previous: np.ndarray) -> np.ndarray:
+    """PDMGenerator._update_leading_agents. One row buffer is shared by the proposals of a path, so a value not
+    written for a proposal (the velocity when driving free or behind a red light, the rear length behind an
+    object) carries over from the proposal before it, as in navsim."""
+    polys = fc.polygons[t]
+    hits = np.flatnonzero(shapely.intersects(polys, corridor) & ~fc.collided)
+    obj_progress = shapely.line_locate_point(path.line, shapely.centroid(polys[hits])) if len(hits) else np.zeros(0)
+    row = np.zeros(3)
+    out = previous.copy()
+    for p in range(len(progress)):
+        ahead = hits[obj_progress > progress[p]]
+        if len(ahead):
+            dist = shapely.distance(_ego_polygon(poses[p]), polys[ahead])
+            j = ahead[int(np.argmin(dist))]
+            row[0] = progress[p] + dist.min()
+            if not fc.is_red[j]:
+                row[1] = fc.velocity[j] * np.cos(fc.heading[j] - poses[p, 2]) if fc.is_agent[j] else 0.0
+        else:
+            row[0], row[2] = path.length, EGO_LENGTH / 2
+        out[p] = row
     return out
 
 
-def _crop(line: np.ndarray, position: np.ndarray) -> np.ndarray:
-    """The stretch of the centerline from 10 m behind to CROP_AHEAD m ahead of the ego's foot point."""
-    s0 = float(project_on_polyline(position[None], line)[0][0])
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=-1))])
-    keep = (cum >= s0 - 10.0) & (cum <= s0 + CROP_AHEAD)
-    lo, hi = max(np.argmax(keep) - 1, 0), min(len(line) - np.argmax(keep[::-1]) + 1, len(line))
-    return line[lo:hi] if hi - lo >= 2 else line
+def pdm_closed_proposals(scenario: PDMScenario) -> tuple[np.ndarray, Forecast, Path]:
+    """(15, 41, 11) IDM proposals (x, y, heading set), the forecast and the centerline path."""
+    centre = Path(centerline_poses(np.asarray(scenario.centerline, np.float64)))
+    limit = scenario.speed_limit if np.isfinite(scenario.speed_limit) else FALLBACK_SPEED
+    targets = SPEED_FRACTIONS * limit
+    fc = forecast(scenario)
+    v0 = float(scenario.ego[3])  # rear-axle longitudinal velocity
+    poses = np.concatenate([_unroll(centre if d == 0.0 else centre.offset(d), fc, v0, targets)
+                            for d in LATERAL_OFFSETS])
+    states = np.zeros((*poses.shape[:2], STATE_DIM))
+    states[..., :3] = poses
+    return states, fc, centre
 
 
-def pdm_closed_reference(scenario: PDMScenario, score_fn: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-    """(41, 11) simulated states of the best of the 15 IDM proposals according to ``score_fn``.
+def pdm_closed_reference(scenario: PDMScenario, score_fn: Callable[[np.ndarray, Forecast], np.ndarray]
+                         ) -> np.ndarray:
+    """(41, 11) IDM states of the proposal that ``score_fn`` (simulate + score against the forecast) ranks first."""
+    proposals, fc, _ = pdm_closed_proposals(scenario)
+    return proposals[int(np.argmax(score_fn(proposals, fc)))]
 
-    Offset paths are parameterised by the arc length of the centerline and shifted along its normal."""
-    line = _crop(scenario.centerline, scenario.ego[:2])
-    centres, offsets, speeds = _obstacles(scenario, constant_velocity_tracks(scenario.tracks, NUM_POSES + 1))
-    s_obj, d_obj = _path_coordinates(line, centres, offsets)  # (S, M, K)
-    s0 = float(project_on_polyline(scenario.ego[None, :2], line)[0][0])
-    end = float(np.linalg.norm(np.diff(line, axis=0), axis=-1).sum())
-    speed0 = float(np.hypot(*scenario.ego[3:5]))
-    progress = np.concatenate([_idm_progress(s_obj, d_obj - o, speeds, s0, speed0, end) for o in LATERAL_OFFSETS])
-    offsets = np.repeat(LATERAL_OFFSETS, len(SPEED_FRACTIONS))[:, None]  # (15, 1)
-    states = np.zeros((*progress.shape, STATE_DIM))
-    states[..., :3] = interpolate_polyline(line, progress)
-    states[..., 0] -= offsets * np.sin(states[..., 2])
-    states[..., 1] += offsets * np.cos(states[..., 2])
-    simulated = simulate(states, scenario.ego)
-    return simulated[int(np.argmax(score_fn(simulated)))]
+
+__all__ = ["Forecast", "forecast", "pdm_closed_proposals", "pdm_closed_reference"]

@@ -36,9 +36,12 @@ class AgentSpec:
 
 @dataclass
 class RoadSpec:
-    """Lanes along +x: lane k is centred at y = k * LANE_WIDTH (the ego drives in lane 0)."""
+    """Lanes along +x: lane k is centred at y = k * LANE_WIDTH (the ego drives in lane 0). The lanes of one
+    segment form a roadblock (all on the route); ``oncoming`` lanes drive along -x in a roadblock off the route."""
 
     lanes: tuple[int, ...] = (0, 1)
+    oncoming: tuple[int, ...] = ()
+    speed_limit: float = float("nan")  # m/s of every lane, NaN unknown
     x_range: tuple[float, float] = (-40.0, 160.0)
     segment: float = 200.0  # lane polygons are cut into pieces of this length
     intersection: tuple[float, float] | None = None  # x interval covered by an intersection polygon
@@ -51,14 +54,44 @@ def _rect(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
     return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], np.float64)
 
 
-def road_polygons(road: RoadSpec) -> dict[str, list[np.ndarray]]:
-    """World-frame polygons of the road (drivable area, lane pieces, intersection, red light)."""
-    lo, hi = min(road.lanes) - 0.5, max(road.lanes) + 0.5
+@dataclass
+class LanePiece:
+    """One lane polygon of the road with its centerline (in driving direction) and roadblock."""
+
+    polygon: np.ndarray
+    centerline: np.ndarray
+    roadblock: int
+    lane: int
+
+
+def lane_pieces(road: RoadSpec) -> list[LanePiece]:
+    """Lane pieces (forward, oncoming, then the red-light connector); roadblock 100 + segment (forward),
+    200 + segment (oncoming), 300 (the connector)."""
     x0, x1 = road.x_range
     cuts = np.append(np.arange(x0, x1, road.segment), x1)
+    pieces = []
+    for lanes, base, sign in ((road.lanes, 100, 1), (road.oncoming, 200, -1)):
+        for k in lanes:
+            for s, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
+                xs = np.linspace(a, b, max(int(round(b - a)), 1) + 1)[::sign]
+                line = np.stack([xs, np.full(len(xs), k * LANE_WIDTH)], -1)
+                pieces.append(LanePiece(_rect(a, b, (k - 0.5) * LANE_WIDTH, (k + 0.5) * LANE_WIDTH), line, base + s, k))
+    if road.red_light:  # the red connector of the route lane, in an on-route roadblock connector (300)
+        a, b = road.red_light
+        xs = np.linspace(a, b, max(int(round(b - a)), 1) + 1)
+        y = road.route_lane * LANE_WIDTH
+        pieces.append(LanePiece(_rect(a, b, y - LANE_WIDTH / 2, y + LANE_WIDTH / 2),
+                                np.stack([xs, np.full(len(xs), y)], -1), 300, road.route_lane))
+    return pieces
+
+
+def road_polygons(road: RoadSpec) -> dict[str, list[np.ndarray]]:
+    """World-frame polygons of the road (drivable area, lane pieces in ``lane_pieces`` order, intersection,
+    red light)."""
+    lo, hi = min(road.lanes + road.oncoming) - 0.5, max(road.lanes + road.oncoming) + 0.5
+    x0, x1 = road.x_range
     polys = {"drivable_area": [_rect(x0, x1, lo * LANE_WIDTH, hi * LANE_WIDTH)],
-             "lane": [_rect(a, b, (k - 0.5) * LANE_WIDTH, (k + 0.5) * LANE_WIDTH)
-                      for k in road.lanes for a, b in zip(cuts[:-1], cuts[1:])]}
+             "lane": [p.polygon for p in lane_pieces(road) if p.roadblock < 300]}
     if road.intersection:
         polys["intersection"] = [_rect(*road.intersection, lo * LANE_WIDTH, hi * LANE_WIDTH)]
     if road.red_light:
@@ -87,8 +120,14 @@ def _frame(index: int, t: float, start_time: float, ego_pose: np.ndarray, ego_sp
     x0, x1 = road.x_range
     route_x = np.arange(x0, x1 + 1e-6, 1.0)
     route = np.stack([route_x, np.full(len(route_x), road.route_lane * LANE_WIDTH + road.route_offset)], -1)
+    pieces = lane_pieces(road)
     mp = MapData(polygons={k: [transform_points(p, world2ego) for p in v] for k, v in road_polygons(road).items()},
-                 route=np.concatenate([transform_points(route, world2ego), np.zeros((len(route), 1))], -1))
+                 route=np.concatenate([transform_points(route, world2ego), np.zeros((len(route), 1))], -1),
+                 centerlines=[transform_points(p.centerline, world2ego) for p in pieces],
+                 centerline_ids=np.arange(len(pieces), dtype=np.int64),
+                 centerline_roadblock_ids=np.array([p.roadblock for p in pieces], np.int64),
+                 centerline_speed_limits=np.full(len(pieces), road.speed_limit, np.float32),
+                 route_roadblock_ids=np.unique([p.roadblock for p in pieces if p.roadblock // 100 != 2]).astype(np.int64))
     cams = Cameras(names=(), intrinsics=np.zeros((0, 3, 3)), cam2ego=np.zeros((0, 4, 4)), image_size=(0, 0))
     future = EgoFuture(poses=human, valid=np.ones(EGO_FUTURE_STEPS, bool), path=np.zeros((PATH_POINTS, 2)),
                        path_valid=np.zeros(PATH_POINTS, bool), speed=np.zeros(SPEED_STEPS),

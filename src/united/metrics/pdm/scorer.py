@@ -15,7 +15,7 @@ from ...data.geometry import wrap_angle
 from .comfort import V1_WINDOWS, V2_WINDOWS, comfort_checks, to_center, two_frame_comfort
 from .common import DT, NUM_POSES, STOPPED_SPEED, StateIndex as S
 from .geometry import CENTER, FRONT_LEFT, FRONT_RIGHT, OccupancyMap, box_coords, ego_coords
-from .reference import constant_velocity_tracks, pdm_closed_reference
+from .reference import Forecast, pdm_closed_reference
 from .scenario import V1_STEPS, PDMScenario, Tracks
 from .simulation import interpolate_trajectory, simulate
 
@@ -75,8 +75,9 @@ class _Objects:
 class World:
     """Static map layers and per-step object occupancy of one scene."""
 
-    def __init__(self, scenario: PDMScenario, tracks: Tracks):
+    def __init__(self, scenario: PDMScenario, tracks: Tracks, collided: frozenset[str] = frozenset()):
         layer = scenario.polygons.get
+        self.collided = collided  # PDMObservation.collided_track_ids: ignored by NC and TTC from the start
         self.lanes = _polygon_map([*layer("lane", []), *layer("lane_connector", [])])
         self.drivable = _polygon_map([*layer("drivable_area", []), *layer("intersection", []), *layer("carpark", [])])
         self.intersections = _polygon_map(layer("intersection", []))
@@ -84,15 +85,18 @@ class World:
         self.red_lights = _polygon_map(scenario.red_lights)
         self.red_light_active = scenario.red_light_active  # (S, R)
         self.centerline = shapely.LineString(scenario.centerline)
-        self.steps = [self._objects(tracks, t) for t in range(tracks.boxes.shape[0])]
+        seen = np.isfinite(tracks.boxes[..., 0])
+        # navsim classifies collisions with the object as first observed (unique_objects): its speed then
+        first_speed = tracks.speed[seen.argmax(0), np.arange(seen.shape[1])] if seen.size else np.zeros(0)
+        self.steps = [self._objects(tracks, t, first_speed) for t in range(tracks.boxes.shape[0])]
 
     @staticmethod
-    def _objects(tracks: Tracks, t: int) -> _Objects:
+    def _objects(tracks: Tracks, t: int, first_speed: np.ndarray) -> _Objects:
         cols = np.flatnonzero(np.isfinite(tracks.boxes[t, :, 0]))
         x, y, yaw, length, width = tracks.boxes[t, cols].T
         polys = shapely.polygons(box_coords(x, y, yaw, length, width))
         return _Objects(OccupancyMap([tracks.tokens[c] for c in cols], polys), np.stack([x, y], -1),
-                        tracks.speed[t, cols], tracks.is_agent[cols])
+                        first_speed[cols], tracks.is_agent[cols])
 
 
 def _polygon_map(polygons: list[np.ndarray]) -> OccupancyMap:
@@ -141,7 +145,7 @@ class _Ego:
 def _no_at_fault_collision(ego: _Ego, world: World) -> tuple[np.ndarray, list[set[str]]]:
     """NC per proposal, and the tokens of non-at-fault hits (ignored afterwards, also by TTC)."""
     n, steps = ego.polygons.shape
-    score, ignored = np.ones(n), [set() for _ in range(n)]
+    score, ignored = np.ones(n), [set(world.collided) for _ in range(n)]
     for t in range(steps):
         obj = world.steps[t]
         for i, j in zip(*obj.occupancy.query(ego.polygons[:, t])):
@@ -171,14 +175,15 @@ def _collision_type(ego: _Ego, i: int, t: int, obj: _Objects, j: int) -> str:
     return "active_lateral"
 
 
-def _time_to_collision(ego: _Ego, world: World, ignored: list[set[str]], steps: int) -> np.ndarray:
-    """TTC: the footprint projected 0/0.3/0.6/0.9 s ahead at constant speed must not hit what is ahead."""
+def _time_to_collision(ego: _Ego, world: World, steps: int) -> np.ndarray:
+    """TTC: the footprint projected 0/0.3/0.6/0.9 s ahead at constant speed must not hit what is ahead. Its
+    ignored objects start from the observation's collided ones, not from NC's (navsim _calculate_ttc)."""
     speed, heading = ego.speed, ego.states[..., S.HEADING]
     shift = np.stack([np.cos(heading), np.sin(heading)], -1) * speed[..., None]  # (N, T, 2) m/s
     offsets = TTC_OFFSETS * DT
     moved = ego.coords[:, :, None, :4] + shift[:, :, None, None] * offsets[None, None, :, None, None]
     polygons = shapely.polygons(moved)  # (N, T, 4)
-    ignored = [set(s) for s in ignored]
+    ignored = [set(world.collided) for _ in range(len(polygons))]
     ttc = np.ones(len(polygons))
     for t in range(steps):
         for k, dk in enumerate(TTC_OFFSETS):
@@ -253,10 +258,10 @@ def score_proposals(states: np.ndarray, world: World, version: str, history: np.
                     ) -> dict[str, np.ndarray]:
     """Score (N, 41, 11) simulated proposals jointly (EP is normalised by the best of them) -> columns (N,)."""
     ego = _Ego.build(states, world)
-    nc, ignored = _no_at_fault_collision(ego, world)
+    nc, _ = _no_at_fault_collision(ego, world)
     ttc_steps = states.shape[1] if version == "v1" else states.shape[1] - int(TTC_OFFSETS[-1])
     cols = {"nc": nc, "dac": (~ego.non_drivable.any(1)).astype(float), "ddc": _driving_direction(ego, version),
-            "ttc": _time_to_collision(ego, world, ignored, ttc_steps), "progress": _progress(ego, world)}
+            "ttc": _time_to_collision(ego, world, ttc_steps), "progress": _progress(ego, world)}
     if version == "v1":
         cols["comfort"] = _comfort(states, version, None)
     else:
@@ -312,9 +317,14 @@ class PDMScorer:
         return PDMResult(token=scenario.token, version=self.version, notes=scenario.notes, **cols)
 
     def reference(self, scenario: PDMScenario) -> np.ndarray:
-        """(41, 11) simulated PDM-Closed states, chosen by its own v1 score against constant-velocity forecasts."""
-        forecast = World(scenario, constant_velocity_tracks(scenario.tracks, V1_STEPS))
-        return pdm_closed_reference(scenario, lambda s: score_proposals(s, forecast, "v1")["score"])
+        """(41, 11) IDM states of PDM-Closed's best proposal, ranked by the v1 score of its simulation against
+        the constant-velocity forecast (the planner's own PDMScorer)."""
+
+        def rank(proposals: np.ndarray, fc: Forecast) -> np.ndarray:
+            world = World(scenario, fc.boxes, frozenset(t for t, c in zip(fc.tokens, fc.collided) if c))
+            return score_proposals(simulate(proposals, scenario.ego), world, "v1")["score"]
+
+        return pdm_closed_reference(scenario, rank)
 
     def _filter_by_human(self, cols: dict, scenario: PDMScenario, world: World) -> None:
         """False-positive filter: a metric the logged human fails is set to 1 for the agent."""

@@ -30,8 +30,12 @@ def interpolate_trajectory(poses: np.ndarray, start: np.ndarray, num_poses: int 
 
 
 def _difference_matrix(n: int) -> np.ndarray:
-    """(n, n+1) banded first-difference matrix."""
-    return np.eye(n, n + 1, 1) - np.eye(n, n + 1)
+    """(n, n+1) "banded difference" matrix as nuPlan's _make_banded_difference_matrix builds it: its second
+    assignment (-I on the left n columns) overwrites the +1 of every row but the last, so the jerk penalty acts on
+    the accelerations themselves."""
+    out = -np.eye(n, n + 1)
+    out[-1, -1] = 1.0
+    return out
 
 
 def _integrate(initial: np.ndarray, derivatives: np.ndarray) -> np.ndarray:
@@ -64,9 +68,10 @@ def fit_velocity_curvature(poses: np.ndarray, jerk_penalty: float = 1e-4, curvat
 
 
 def _regularised_lstsq(a: np.ndarray, y: np.ndarray, reg: np.ndarray) -> np.ndarray:
-    """argmin |A x - y|^2 + x^T reg x per batch; A (B, M, L), y (B, M) -> (B, L)."""
+    """argmin |A x - y|^2 + x^T reg x per batch; A (B, M, L), y (B, M) -> (B, L), products in navsim's order
+    (batch_lqr_utils.py: pinv(A^T A + reg) A^T, then y)."""
     at = a.transpose(0, 2, 1)
-    return np.einsum("bij,bj->bi", np.linalg.pinv(at @ a + reg), np.einsum("bij,bj->bi", at, y))
+    return np.einsum("bij,bj->bi", np.linalg.pinv(at @ a + reg) @ at, y)
 
 
 class BatchLQRTracker:
