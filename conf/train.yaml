@@ -30,3 +30,6 @@ baselines: [constant_velocity, expert]
 ckpt_path: null
 # metric returned to sweepers (Optuna, ...)
 optimized_metric: val/pdms
+# a run directory that already holds another run's checkpoints / metrics.json is refused unless resuming from it;
+# overwrite=true removes them first
+overwrite: false

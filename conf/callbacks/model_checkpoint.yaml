@@ -4,6 +4,6 @@ model_checkpoint:
   filename: epoch_{epoch:03d}
   monitor: ${optimized_metric}
   mode: max
-  save_last: true
+  save_last: false  # last.ckpt is written by last_checkpoint, at every epoch end
   save_top_k: 1
   auto_insert_metric_name: false

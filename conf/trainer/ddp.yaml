@@ -9,4 +9,6 @@ strategy:
   find_unused_parameters: false
 sync_batchnorm: true
 precision: 16-mixed
+# off on CUDA: deterministic kernels cost speed there, and some backward passes have none (PyTorch raises then)
+deterministic: false
 use_distributed_sampler: false  # the DataModule shards scenes itself (no duplicated eval samples)

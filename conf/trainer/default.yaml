@@ -11,7 +11,10 @@ check_val_every_n_epoch: 1
 num_sanity_val_steps: 0
 gradient_clip_val: 25.0
 log_every_n_steps: 10
-deterministic: false
+# torch.use_deterministic_algorithms: on CPU the backward of advanced indexing (the gathers of the deformable
+# attention, x[idx] with repeated indices) accumulates in parallel in a varying order unless this is on, so two runs
+# of one config would differ in the last bits (PyTorch's reproducibility notes); GPU presets switch it off
+deterministic: true
 limit_train_batches: null
 limit_val_batches: null
 limit_test_batches: null

@@ -10,7 +10,7 @@ import lightning as L
 from omegaconf import DictConfig
 
 from united.runtime import build_datamodule, build_system, build_trainer, finish_run
-from united.utils.checkpoint import check_compatible, load_weights, read_checkpoint
+from united.utils.checkpoint import check_compatible, load_weights, read_checkpoint, stored_config
 from united.utils.records import format_table, to_float_dict, write_metrics
 
 log = logging.getLogger(__name__)
@@ -30,7 +30,8 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
         if not cfg.get("ckpt_path"):
             raise ValueError("united.eval needs ckpt_path=PATH (a checkpoint) or agent=expert|constant_velocity|stationary")
         checkpoint = read_checkpoint(cfg.ckpt_path)
-        check_compatible(checkpoint.get("united_config") or {}, cfg, cfg.ckpt_path)
+        check_compatible(stored_config(checkpoint, cfg.ckpt_path), cfg, cfg.ckpt_path)
+        cfg.backbone.pretrained = False  # the checkpoint's weights replace the initialisation: fetch none
         system = build_system(cfg)
         load_weights(system, checkpoint, cfg.ckpt_path)
         trainer = build_trainer(cfg, with_callbacks=False)

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
+from pathlib import Path
 
 import hydra
 import lightning as L
+from lightning.pytorch.callbacks import ProgressBar
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from united.data.schema import SchemaError
@@ -41,6 +44,32 @@ def build_datamodule(cfg: DictConfig, stage: str = "fit") -> L.LightningDataModu
     return datamodule
 
 
+class RunDirectoryError(RuntimeError):
+    pass
+
+
+def claim_run_dir(cfg: DictConfig) -> None:
+    """A run directory holds one run: refuse one that already holds another run's checkpoints or metrics, unless
+    this run resumes from it or ``overwrite=true`` (which removes them first)."""
+    out = Path(cfg.paths.output_dir)
+    previous = [p for p in (out / "checkpoints", out / "metrics.json")
+                if p.is_file() or p.is_dir() and any(p.iterdir())]
+    resume = cfg.get("ckpt_path")
+    if not previous or not is_rank_zero() or resume and Path(resume).resolve().is_relative_to(out.resolve()):
+        return
+    if not cfg.get("overwrite"):
+        raise RunDirectoryError(
+            f"run directory {out} already holds another run ({', '.join(p.name for p in previous)}): resume it with "
+            f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}, pick another hydra.run.dir, or pass overwrite=true "
+            "to replace it")
+    log.warning("overwrite=true: removing %s", ", ".join(map(str, previous)))
+    for p in previous:
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
 def resolved_config(cfg: DictConfig) -> dict:
     """The run's config with every interpolation resolved (Hydra's own node dropped), as stored in checkpoints."""
     cfg = cfg.copy()
@@ -58,6 +87,8 @@ def build_system(cfg: DictConfig) -> L.LightningModule:
 
 def build_trainer(cfg: DictConfig, with_callbacks: bool = True) -> L.Trainer:
     callbacks = instantiate_callbacks(cfg.get("callbacks")) if with_callbacks else []
+    if not cfg.trainer.get("enable_progress_bar", True):  # Lightning refuses a progress-bar callback then
+        callbacks = [c for c in callbacks if not isinstance(c, ProgressBar)]
     loggers = instantiate_loggers(cfg.get("logger"))
     log.info("Instantiating trainer <%s>", cfg.trainer._target_)
     return hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)

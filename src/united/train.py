@@ -12,7 +12,9 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig
 
-from united.runtime import build_datamodule, build_system, build_trainer, evaluate_baselines, finish_run
+from united.runtime import (build_datamodule, build_system, build_trainer, claim_run_dir, evaluate_baselines,
+                            finish_run)
+from united.utils.checkpoint import check_compatible, read_checkpoint, united_config
 from united.utils.records import format_table, to_float_dict, write_metrics
 
 log = logging.getLogger(__name__)
@@ -20,17 +22,21 @@ log = logging.getLogger(__name__)
 
 def train(cfg: DictConfig) -> dict[str, float]:
     L.seed_everything(cfg.seed, workers=True)
+    resume = cfg.get("ckpt_path")
+    if resume:  # our loader first (a local file, tensors and plain data only), then Lightning's, also weights-only
+        check_compatible(united_config(read_checkpoint(resume), resume), cfg, resume)
+    claim_run_dir(cfg)
     datamodule = build_datamodule(cfg)  # fails at once, naming the path, when the dataset is missing
     system = build_system(cfg)
     trainer = build_trainer(cfg)
     try:
-        trainer.fit(system, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        trainer.fit(system, datamodule=datamodule, ckpt_path=resume, weights_only=True)
         if not trainer.fast_dev_run and not any(k.startswith("val/") for k in trainer.callback_metrics):
             # validation was scheduled after the epoch where trainer.max_time stopped fitting: run it now
             trainer.validate(system, datamodule=datamodule)
         metrics = to_float_dict(trainer.callback_metrics)
         if cfg.get("test") and not trainer.fast_dev_run:
-            best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+            best = getattr(trainer.checkpoint_callback, "best_model_path", "")
             trainer.test(system, datamodule=datamodule, ckpt_path=best or None, weights_only=True)
             metrics.update(to_float_dict(trainer.callback_metrics))
     finally:

@@ -1,7 +1,16 @@
-"""Checkpoints that describe themselves: the resolved run config travels inside every ``.ckpt``."""
+"""Checkpoints are data, never code.
+
+Every ``.ckpt`` carries the resolved run config (``united_config``). A checkpoint is read by one loader,
+:func:`read_checkpoint`: local files only, ``weights_only=True``. Before the config stored inside is used to rebuild
+the system, :func:`stored_config` checks its shape and that every ``_target_`` in it is one the project's own
+``conf/`` tree names at that key: the stored config contributes values, never callables (Hydra's own blocklist stops
+``os.system``, not ``builtins.open`` or ``numpy.savetxt``)."""
 
 from __future__ import annotations
 
+import functools
+import pickle
+import re
 from pathlib import Path
 from typing import Any
 
@@ -9,27 +18,174 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
 # Config nodes that change the network's structure or behaviour: a checkpoint of another paradigm is refused.
 STRUCTURAL_KEYS = ("paradigm", "memory.mode", "model._target_", "model.net.planning_flavour")
+_INTERPOLATION = re.compile(r"^\$\{([\w.]+)\}$")
 
 
-class CheckpointMismatchError(RuntimeError):
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used; the message names the file."""
+
+
+class CheckpointMismatchError(CheckpointError):
     pass
 
 
+class UnsafeCheckpointError(CheckpointError):
+    """A checkpoint (or a checkpoint path) that would make loading run code or fetch from elsewhere."""
+
+
+def _is_url(path: str | Path) -> bool:
+    return isinstance(path, str) and re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*://", path) is not None
+
+
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load with ``weights_only=True``: a checkpoint from an unknown source cannot run code."""
+    """The checkpoint at the local file ``path``, loaded with ``weights_only=True`` (tensors and plain data only)."""
+    if _is_url(path):
+        raise UnsafeCheckpointError(f"checkpoint {path} is a URL: only local files are loaded (download it first)")
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    return torch.load(path, map_location="cpu", weights_only=True)
+        raise FileNotFoundError(f"checkpoint not found (not a file): {path}")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"checkpoint {path} is empty (0 bytes)")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        # torch's own text advises weights_only=False, i.e. running the file's code: not repeated here
+        found = re.search(r"GLOBAL (\S+)", str(err))
+        if found:
+            raise UnsafeCheckpointError(f"checkpoint {path} refused: it holds the Python object {found.group(1)}, "
+                                        "and loading it could run code; a checkpoint holds tensors and plain data "
+                                        "only") from None
+        raise CheckpointError(f"checkpoint {path} is not a readable checkpoint (not a torch.save archive of "
+                              "tensors and plain data; corrupted or another format)") from None
+    except (RuntimeError, EOFError, ValueError, OSError) as err:
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupted: {str(err).splitlines()[0]}") from None
+    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), dict):
+        raise CheckpointError(f"checkpoint {path} holds no 'state_dict' mapping: not a Lightning checkpoint")
+    return checkpoint
 
 
+# ---------------------------------------------------------------- what conf/ allows
+def _conf_placements() -> list[tuple[str, Any]]:
+    """(package, content) of every YAML file of ``conf/``: the global key each file's content is placed at."""
+    placements = []
+    for file in sorted(CONF_DIR.rglob("*.yaml")):
+        header = re.match(r"#\s*@package\s+(\S+)", file.read_text())
+        group = file.parent.relative_to(CONF_DIR).as_posix().replace("/", ".")
+        package = header.group(1) if header else ("" if group == "." else group)
+        content = OmegaConf.to_container(OmegaConf.load(file), resolve=False) or {}
+        placements.append(("" if package == "_global_" else package, content))
+    return placements
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
+def _walk(node: Any, prefix: str, targets: dict[str, set[str]], links: dict[str, set[str]]) -> None:
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key == "_target_" and isinstance(value, str):
+                targets.setdefault(prefix, set()).add(value)
+            elif key != "defaults":
+                _walk(value, _join(prefix, str(key)), targets, links)
+    elif isinstance(node, list):
+        for value in node:
+            _walk(value, prefix, targets, links)
+    elif isinstance(node, str) and (found := _INTERPOLATION.match(node)):
+        links.setdefault(prefix, set()).add(found.group(1))
+
+
+@functools.cache
+def allowed_targets() -> dict[str, frozenset[str]]:
+    """Key path -> the ``_target_`` values ``conf/`` places there, literally or through a whole-node interpolation
+    (``backbone: ${backbone}`` places the backbone group's targets under ``model.net.backbone``)."""
+    targets: dict[str, set[str]] = {}
+    links: dict[str, set[str]] = {}
+    for package, content in _conf_placements():
+        _walk(content, package, targets, links)
+    changed = True
+    while changed:  # interpolations may chain: follow them until nothing new is placed
+        changed = False
+        for dest, sources in links.items():
+            for source in sources:
+                for path, names in list(targets.items()):
+                    if path == source or path.startswith(source + "."):
+                        placed = targets.setdefault(dest + path[len(source):], set())
+                        if not names <= placed:
+                            placed |= names
+                            changed = True
+    return {path: frozenset(names) for path, names in targets.items()}
+
+
+# ---------------------------------------------------------------- the stored config
+def _check_plain(node: Any, key: str, path: Path) -> None:
+    """Plain data only: mappings with string keys, lists, strings, numbers, booleans, null; no interpolations."""
+    where = key or "<root>"
+    if isinstance(node, dict):
+        for k, value in node.items():
+            if not isinstance(k, str):
+                raise UnsafeCheckpointError(f"checkpoint {path}: united_config key {k!r} under {where} is not a string")
+            _check_plain(value, _join(key, k), path)
+    elif isinstance(node, (list, tuple)):
+        for i, value in enumerate(node):
+            _check_plain(value, f"{key}[{i}]", path)
+    elif isinstance(node, str):
+        if "${" in node:  # a resolved config has none; a resolver would run at access
+            raise UnsafeCheckpointError(f"checkpoint {path}: united_config.{where} holds an interpolation {node!r}")
+    elif node is not None and not isinstance(node, (bool, int, float)):
+        raise UnsafeCheckpointError(f"checkpoint {path}: united_config.{where} is a {type(node).__name__}, "
+                                    "not plain config data")
+
+
+def _check_targets(node: Any, key: str, path: Path, allowed: dict[str, frozenset[str]]) -> None:
+    if isinstance(node, dict):
+        for k, value in node.items():
+            if k == "_target_" and (not isinstance(value, str) or value not in allowed.get(key, ())):
+                raise UnsafeCheckpointError(
+                    f"checkpoint {path} refused: united_config.{_join(key, k)} = {value!r} is not a target that "
+                    f"the project's conf/ tree names at '{key or '<root>'}' (a stored config contributes values, "
+                    "never callables)")
+            _check_targets(value, _join(key, k), path, allowed)
+    elif isinstance(node, (list, tuple)):
+        for value in node:
+            _check_targets(value, key, path, allowed)
+
+
+def united_config(checkpoint: dict, path: str | Path) -> dict:
+    """The checkpoint's ``united_config`` as plain data (refused otherwise), as values to compare."""
+    stored = checkpoint.get("united_config")
+    if stored is None:
+        raise CheckpointMismatchError(
+            f"checkpoint {path} carries no 'united_config' (it was not written by united.train), so the model it "
+            "holds is unknown")
+    if not isinstance(stored, dict):
+        raise CheckpointMismatchError(f"checkpoint {path}: united_config is a {type(stored).__name__}, not a mapping")
+    _check_plain(stored, "", Path(path))
+    return stored
+
+
+def stored_config(checkpoint: dict, path: str | Path) -> DictConfig:
+    """The checkpoint's ``united_config``, refused unless it is plain data whose ``model`` node has the shape and
+    every ``_target_`` only a value that ``conf/`` gives that key: what the system is rebuilt from."""
+    stored = united_config(checkpoint, path)
+    _check_targets(stored, "", Path(path), allowed_targets())
+    cfg = OmegaConf.create(stored)
+    for key in ("model", "model.net"):
+        node = OmegaConf.select(cfg, key)
+        if not isinstance(node, DictConfig) or "_target_" not in node:
+            raise CheckpointMismatchError(f"checkpoint {path}: united_config.{key} is missing or names no _target_")
+    return cfg
+
+
+# ---------------------------------------------------------------- using it
 def _select(cfg: Any, key: str) -> Any:
     return OmegaConf.select(OmegaConf.create(cfg) if not isinstance(cfg, DictConfig) else cfg, key)
 
 
-def check_compatible(stored: dict, current: DictConfig, path: str | Path) -> None:
+def check_compatible(stored: DictConfig, current: DictConfig, path: str | Path) -> None:
     diffs = []
     for key in STRUCTURAL_KEYS:
         a, b = _select(stored, key), _select(current, key)
@@ -55,11 +211,9 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> tuple[torch.
 
     ``system.net`` is the UniTeD network (``system.net.predict(batch)``); ``cfg`` is the resolved run config."""
     checkpoint = read_checkpoint(path)
-    stored = checkpoint.get("united_config")
-    if stored is None:
-        raise CheckpointMismatchError(f"checkpoint {path} carries no 'united_config' (not written by united.train)")
-    cfg = OmegaConf.create(stored)
+    cfg = stored_config(checkpoint, path)
+    cfg.model.net.backbone.pretrained = False  # the checkpoint's weights replace the initialisation: fetch none
     system = hydra.utils.instantiate(cfg.model)
-    system.run_config = stored
+    system.run_config = OmegaConf.to_container(cfg)
     load_weights(system, checkpoint, path)
     return system.to(map_location).eval(), cfg

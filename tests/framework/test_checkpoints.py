@@ -1,0 +1,132 @@
+"""Checkpoints are data, never code: hostile, corrupted and foreign checkpoints are refused by name, before anything
+is built and without touching a file; the allow-list of ``_target_`` values is the one conf/ gives."""
+
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+import united
+from tests.conftest import CONF, compose_cfg
+from united.eval import evaluate
+from united.runtime import resolved_config
+from united.train import train
+from united.utils.checkpoint import (CheckpointError, CheckpointMismatchError, UnsafeCheckpointError, read_checkpoint,
+                                     stored_config)
+
+EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
+
+
+@pytest.fixture
+def genuine(make_cfg) -> dict:
+    """A checkpoint as united.train writes it, without weights: every refusal below happens before any are read."""
+    return {"state_dict": {}, "global_step": 0, "united_config": resolved_config(make_cfg("train"))}
+
+
+class Reduce:
+    """Unpickling this runs ``open(victim, "w")``: the classic pickle ``__reduce__`` payload."""
+
+    def __init__(self, victim: Path):
+        self.victim = str(victim)
+
+    def __reduce__(self):
+        return open, (self.victim, "w")
+
+
+def _hostile(kind: str, ckpt: dict, victim: Path) -> dict:
+    cfg = copy.deepcopy(ckpt["united_config"])
+    calls = {
+        "open": {"_target_": "builtins.open", "file": str(victim), "mode": "w"},
+        "savetxt": {"_target_": "numpy.savetxt", "fname": str(victim.with_name("site.pth")), "X": [[1.0]]},
+        "copyfile": {"_target_": "shutil.copyfile", "src": __file__, "dst": str(victim.with_name("copy.txt"))},
+    }
+    target, where = kind.split("@")
+    if where == "top":  # the system itself
+        cfg["model"] = calls[target]
+    elif where == "nested":  # deep inside the network's config, where the backbone settings go
+        cfg["model"]["net"]["backbone"]["extra"] = [{"wrapped": calls[target]}]
+    elif where == "data":  # outside the model: the notebook and the benchmark build the datamodule from it
+        cfg["data"]["prepare"] = calls[target]
+    return {**ckpt, "united_config": cfg}
+
+
+HOSTILE = [f"{t}@{w}" for t in ("open", "savetxt", "copyfile") for w in ("top", "nested", "data")]
+
+
+@pytest.mark.parametrize("kind", HOSTILE)
+def test_a_stored_target_outside_conf_is_refused_naming_key_and_target(genuine, tmp_path, kind):
+    box = tmp_path / "box"
+    box.mkdir()
+    victim, path = box / "victim.txt", box / "hostile.ckpt"
+    victim.write_text("precious")
+    torch.save(_hostile(kind, genuine, victim), path)
+    target = {"open": "builtins.open", "savetxt": "numpy.savetxt", "copyfile": "shutil.copyfile"}[kind.split("@")[0]]
+    with pytest.raises(UnsafeCheckpointError, match=rf"(?s){path}.*united_config\.\S*_target_ = '{target}'"):
+        united.load_checkpoint(path)
+    assert victim.read_text() == "precious"
+    assert sorted(p.name for p in box.iterdir()) == ["hostile.ckpt", "victim.txt"]  # copyfile / savetxt wrote none
+
+
+def test_a_pickle_reduce_payload_is_refused_without_torch_advice(genuine, tmp_path, make_cfg):
+    victim = tmp_path / "created_by_pickle.txt"
+    path = tmp_path / "reduce.ckpt"
+    torch.save({**genuine, "payload": Reduce(victim)}, path)
+    for load in (united.load_checkpoint, lambda p: evaluate(make_cfg("eval", [f"ckpt_path={p}"], out="eval")),
+                 lambda p: train(make_cfg("train", [f"ckpt_path={p}"], out="resume"))):
+        with pytest.raises(UnsafeCheckpointError, match=rf"{path} refused: it holds the Python object io.open") as err:
+            load(path)
+        assert err.value.__cause__ is None and err.value.__suppress_context__  # torch's text is not chained
+        assert "weights_only=False" not in str(err.value)
+    assert not victim.exists()
+    assert not (tmp_path / "resume" / "checkpoints").exists()
+
+
+def test_an_interpolation_in_the_stored_config_is_refused(genuine, tmp_path):
+    genuine["united_config"]["model"]["net"]["name"] = "${oc.env:HOME}"
+    torch.save(genuine, tmp_path / "interp.ckpt")
+    with pytest.raises(UnsafeCheckpointError, match=r"united_config\.model\.net\.name holds an interpolation"):
+        united.load_checkpoint(tmp_path / "interp.ckpt")
+
+
+@pytest.mark.parametrize("url", ["http://127.0.0.1:9/x.ckpt", "https://example.com/last.ckpt", "file:///tmp/x.ckpt"])
+def test_a_url_checkpoint_is_refused_by_every_entry_point(make_cfg, tmp_path, url):
+    with pytest.raises(UnsafeCheckpointError, match=rf"{url} is a URL"):
+        united.load_checkpoint(url)
+    with pytest.raises(UnsafeCheckpointError, match=rf"{url} is a URL"):
+        train(make_cfg("train", [f"ckpt_path={url}"]))
+    with pytest.raises(UnsafeCheckpointError, match=rf"{url} is a URL"):
+        evaluate(make_cfg("eval", [f"ckpt_path={url}"], out="eval"))
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+@pytest.mark.parametrize("damage", ["empty", "truncated", "random", "not_a_dict", "directory"])
+def test_a_corrupted_checkpoint_is_refused_naming_the_path(genuine, tmp_path, damage):
+    path = tmp_path / f"{damage}.ckpt"
+    torch.save(genuine, tmp_path / "whole.ckpt")
+    whole = (tmp_path / "whole.ckpt").read_bytes()
+    {"empty": lambda: path.write_bytes(b""), "truncated": lambda: path.write_bytes(whole[: len(whole) // 2]),
+     "random": lambda: path.write_bytes(os.urandom(4096)), "not_a_dict": lambda: torch.save([1, 2, 3], path),
+     "directory": path.mkdir}[damage]()
+    error = FileNotFoundError if damage == "directory" else CheckpointError
+    with pytest.raises(error, match=str(path)) as err:
+        read_checkpoint(path)
+    assert "weights_only=False" not in str(err.value)
+
+
+def test_eval_of_a_checkpoint_without_its_config_says_so(genuine, make_cfg, tmp_path):
+    del genuine["united_config"]
+    torch.save(genuine, tmp_path / "bare.ckpt")
+    with pytest.raises(CheckpointMismatchError, match=r"bare.ckpt carries no 'united_config'"):
+        evaluate(make_cfg("eval", [f"ckpt_path={tmp_path / 'bare.ckpt'}"], out="eval"))
+
+
+@pytest.mark.parametrize("experiment", [None, *EXPERIMENTS])
+def test_the_config_of_every_experiment_passes_the_check(tmp_path, experiment):
+    """The allow-list is derived from conf/: what united.train stores for any experiment must load."""
+    cfg = compose_cfg("train", [f"+experiment={experiment}"] if experiment else [], tmp_path)
+    stored = stored_config({"united_config": resolved_config(cfg)}, tmp_path / "x.ckpt")
+    assert stored.model._target_ == cfg.model._target_
