@@ -8,6 +8,8 @@ defaults:
   - override /anchors: bench2drive
   - override /trainer: ddp
 tags: [bench2drive, paper]
+backbone:
+  pretrained: true  # ImageNet weights via timm as every peer; offline: backbone.pretrained=/path/to/weights.safetensors
 data:
   n_hist: 3
   image_hw: [352, 640]

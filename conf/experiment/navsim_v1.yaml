@@ -9,6 +9,8 @@ defaults:
   - override /anchors: navsim
   - override /trainer: ddp
 tags: [navsim, v1, paper]
+backbone:
+  pretrained: true  # ImageNet weights via timm as every peer; offline: backbone.pretrained=/path/to/weights.safetensors
 data:
   n_hist: 3
   image_hw: [352, 640]

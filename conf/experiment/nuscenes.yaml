@@ -8,6 +8,8 @@ defaults:
   - override /anchors: nuscenes
   - override /trainer: ddp
 tags: [nuscenes, paper]
+backbone:
+  pretrained: true  # ImageNet weights via timm as every peer; offline: backbone.pretrained=/path/to/weights.safetensors
 data:
   n_hist: 3
   image_hw: [352, 640]

@@ -138,7 +138,8 @@ def real_cfg(world, tmp_path: Path, extra: list[str]):
                                                 ("bench2drive", "b2d"), ("nuscenes", "nuscenes")])
 def test_experiment_fast_dev_run(make_cfg, tiny_world, tmp_path, experiment, dataset):
     """Every experiment's wiring (data source, system flavour, metrics) at the CPU model size."""
-    extra = [f"+experiment={experiment}", "model/net=cpu", "backbone=resnet18", "trainer=cpu", "debug=fdr",
+    extra = [f"+experiment={experiment}", "model/net=cpu", "backbone=resnet18", "backbone.pretrained=false",
+             "trainer=cpu", "debug=fdr",
              "data.image_hw=[32,64]", "data.batch_size=2", "data.num_workers=0"]
     a = tiny_world["anchors"]
     extra += [f"anchors.files.agent={a}/agent.npy", f"anchors.files.map={a}/map.npy"]

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from united.model.backbone import ImageBackbone
+from united.model.backbone import ImageBackbone, PretrainedWeightsError
 
 
 @pytest.mark.parametrize("name", ["resnet18", "resnet34"])
@@ -49,3 +49,64 @@ def test_backbone_rejects_bad_input(coarse):
         coarse(torch.zeros(1, 2, 3, 32, 32))
     with pytest.raises(ValueError, match="num_levels"):
         ImageBackbone(name="resnet18", num_levels=0)
+
+
+# ------------------------------------------------------------------ pretrained weights
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    """A resnet18 state dict (classifier included, as timm and torchvision ship them) in both file formats."""
+    import timm
+    from safetensors.torch import save_file
+    torch.manual_seed(3)
+    state = timm.create_model("resnet18").state_dict()
+    out = tmp_path_factory.mktemp("weights")
+    save_file(state, str(out / "resnet18.safetensors"))
+    torch.save(state, out / "resnet18.pth")
+    return state, out
+
+
+@pytest.mark.parametrize("file", ["resnet18.safetensors", "resnet18.pth"])
+def test_local_weights_file_is_loaded(weights, file):
+    state, folder = weights
+    net = ImageBackbone(name="resnet18", pretrained=str(folder / file), out_dim=8)
+    for key in ("conv1.weight", "layer4.1.bn2.running_var"):
+        assert torch.equal(net.body.state_dict()[key], state[key]), key
+
+
+def test_bad_weights_files_are_named(weights, tmp_path):
+    _, folder = weights
+    with pytest.raises(PretrainedWeightsError, match=r"resnet34 state dict, \d+ tensors missing.*backbone.pretrained="):
+        ImageBackbone(name="resnet34", pretrained=str(folder / "resnet18.pth"))
+    with pytest.raises(PretrainedWeightsError, match=r"nowhere.pth: no such weights file"):
+        ImageBackbone(name="resnet18", pretrained=str(tmp_path / "nowhere.pth"))
+
+
+@pytest.fixture
+def offline(monkeypatch):
+    """No hub cache and no name resolution, whatever the machine running the test has."""
+    import socket
+
+    import huggingface_hub
+
+    def no_network(*args, **kwargs):
+        raise socket.gaierror(-2, "Name or service not known")
+    monkeypatch.setattr(socket, "getaddrinfo", no_network)
+    monkeypatch.setattr(huggingface_hub, "try_to_load_from_cache", lambda *a, **k: None)
+
+
+@pytest.mark.parametrize("experiment", ["navsim_v1", "navsim_v2", "bench2drive", "nuscenes"])
+def test_paper_experiments_default_to_imagenet_and_stop_offline_naming_the_file_option(experiment, offline,
+                                                                                      tmp_path):
+    from tests.conftest import compose_cfg
+    cfg = compose_cfg("train", [f"+experiment={experiment}"], tmp_path)
+    assert cfg.backbone.name == "resnet34" and cfg.backbone.pretrained is True
+    with pytest.raises(PretrainedWeightsError, match=r"cannot be downloaded.*backbone\.pretrained=/path/to/resnet34"):
+        ImageBackbone(**cfg.backbone)
+
+
+def test_cpu_default_trains_from_scratch_and_a_file_passes_through_the_config(weights, offline, tmp_path):
+    from tests.conftest import compose_cfg
+    assert compose_cfg("train", [], tmp_path).backbone.pretrained is False
+    state, folder = weights
+    cfg = compose_cfg("train", [f"backbone.pretrained={folder / 'resnet18.safetensors'}"], tmp_path)
+    assert torch.equal(ImageBackbone(**cfg.backbone, out_dim=8).body.conv1.weight, state["conv1.weight"])
