@@ -118,10 +118,11 @@ def centerline_poses(line: np.ndarray) -> np.ndarray:
     return np.concatenate([line, np.append(heading, heading[-1])[:, None]], 1)
 
 
-def _ego_polygon(pose: np.ndarray) -> shapely.Polygon:
-    state = np.zeros(STATE_DIM)
-    state[:3] = pose
-    return shapely.Polygon(ego_coords(state)[:4])
+def _ego_polygons(poses: np.ndarray) -> np.ndarray:
+    """(F, 3) rear-axle poses -> (F,) footprints."""
+    states = np.zeros((len(poses), STATE_DIM))
+    states[:, :3] = poses
+    return shapely.polygons(ego_coords(states)[:, :4])
 
 
 def _unroll(path: Path, fc: Forecast, v0: float, targets: np.ndarray) -> np.ndarray:
@@ -155,10 +156,11 @@ def _select_leads(path: Path, fc: Forecast, corridor, t: int, progress: np.ndarr
     obj_progress = shapely.line_locate_point(path.line, shapely.centroid(polys[hits])) if len(hits) else np.zeros(0)
     row = np.zeros(3)
     out = previous.copy()
+    ego = _ego_polygons(poses) if len(hits) else None
     for p in range(len(progress)):
         ahead = hits[obj_progress > progress[p]]
         if len(ahead):
-            dist = shapely.distance(_ego_polygon(poses[p]), polys[ahead])
+            dist = shapely.distance(ego[p], polys[ahead])
             j = ahead[int(np.argmin(dist))]
             row[0] = progress[p] + dist.min()
             if not fc.is_red[j]:

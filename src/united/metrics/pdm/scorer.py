@@ -6,6 +6,7 @@ with the LQR tracker + bicycle model, score both (the reference normalises ego p
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -355,10 +356,18 @@ def _score_item(args: tuple) -> PDMResult:
     return PDMScorer(version, human_filter).score(*item)
 
 
+def resolve_workers(workers: int) -> int:
+    """``workers`` processes; 0 means one per core of this machine."""
+    if workers < 0:
+        raise ValueError(f"PDM scoring: workers must be >= 0 (0 = one per core), got {workers}")
+    return workers or os.cpu_count() or 1
+
+
 def score_many(items: list[tuple], version: str = "v1", workers: int = 1, human_filter: bool = True
                ) -> list[PDMResult]:
-    """Score (scenario, trajectory[, previous]) items, in parallel processes when workers > 1."""
+    """Score (scenario, trajectory[, previous]) items, in parallel processes when workers > 1 (0: every core)."""
     jobs = [(version, human_filter, item) for item in items]
+    workers = min(resolve_workers(workers), max(len(jobs), 1))
     if workers <= 1:
         return [_score_item(j) for j in jobs]
     with mp.get_context("fork").Pool(workers) as pool:
@@ -374,4 +383,5 @@ def mean_scores(results: list[PDMResult]) -> dict[str, float]:
     return {k: float(v[~np.isnan(v)].mean()) if (~np.isnan(v)).any() else float("nan") for k, v in columns.items()}
 
 
-__all__ = ["PDMResult", "PDMScorer", "World", "score_proposals", "combine", "score_many", "mean_scores"]
+__all__ = ["PDMResult", "PDMScorer", "World", "score_proposals", "combine", "resolve_workers", "score_many",
+           "mean_scores"]
