@@ -131,8 +131,9 @@ class MapData:
     centerline_ids: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
     successors: dict[int, list[int]] = field(default_factory=dict)  # lane connectivity by centerline id
     polygons: dict[str, list[np.ndarray]] = field(default_factory=dict)  # POLYGON_LAYERS -> [(K, 2)]
-    route: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))  # (P, 3) x, y, yaw of the route centerline
-    route_lane_ids: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
+    # (P, 3) x, y, yaw of the route centerline (NAVSIM: PDM-Closed's, whole, not cropped to the BEV range)
+    route: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    route_lane_ids: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))  # on-route centerline ids
     # per centerline: the roadblock (nuPlan) / road (CARLA) it belongs to, -1 unknown; its speed limit, NaN unknown
     centerline_roadblock_ids: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
     centerline_speed_limits: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.float32))  # m/s
