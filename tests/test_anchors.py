@@ -7,9 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hydra.errors import InstantiationException
+from omegaconf import OmegaConf
 
 from tests.fixtures import navsim_fixture as nav
-from united.anchors import build_anchors, coverage, kmeans
+from united.anchors import AnchorError, build_anchors, coverage, kmeans
 from united.data.schema import Agents, Cameras, EgoFuture, EgoState, Frame, MapData
 
 CENTRES = np.array([[10.0, 0.0, 0.5], [-20.0, 8.0, 1.0], [30.0, -15.0, 0.0]])
@@ -88,6 +90,8 @@ def test_build_anchors_files_encoding_and_report(tmp_path):
 def test_too_few_ground_truth_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match=r"counts\.plan = 50 .* only 40"):
         build_anchors(ClusteredSource(), "train", {"plan": 50}, tmp_path)
+    with pytest.raises(ValueError, match=r"counts\.plan = 3 .* \(2 distinct\)"):  # k-means++ would give NaN
+        build_anchors(ClusteredSource(), "train", {"plan": 3}, tmp_path)
     with pytest.raises(ValueError, match="unknown kinds"):
         build_anchors(ClusteredSource(), "train", {"plans": 1}, tmp_path)
 
@@ -101,12 +105,55 @@ def test_cli_with_a_hydra_config(tmp_path):
         "  split_logs: {train: mini}\n")
     (conf / "anchors.yaml").write_text(
         "defaults:\n  - data: navsim_fixture\n  - _self_\n"
-        f"out_dir: {tmp_path / 'out'}\ncounts: {{agent: 2, map: 0, plan: 2, path: 0, traj6: 1}}\n")
+        f"out_dir: {tmp_path / 'out'}\ncounts: {{agent: 2, map: 0, plan: 2, path: 0, traj6: 1}}\n"
+        "file_name: '{kind}_{count}.npy'\n")
     root = Path(__file__).resolve().parents[1]
     res = subprocess.run([sys.executable, "-m", "united.anchors", f"--config-path={conf}", "--config-name=anchors",
                           "hydra.run.dir=" + str(tmp_path / "hydra")], capture_output=True, text=True, cwd=root,
                          timeout=120)
     assert res.returncode == 0, res.stderr
-    assert np.load(tmp_path / "out" / "plan.npy").shape == (2, 8, 2)
-    assert np.load(tmp_path / "out" / "agent.npy").shape == (2, 11)
+    assert np.load(tmp_path / "out" / "plan_2.npy").shape == (2, 8, 2)
+    assert np.load(tmp_path / "out" / "agent_2.npy").shape == (2, 11)
     assert "plan: 2 anchors" in res.stdout
+
+
+def test_anchors_of_several_counts_are_cached_side_by_side(tmp_path):
+    for plan in (1, 2):
+        build_anchors(ClusteredSource(), "train", {"plan": plan}, tmp_path, file_name="{kind}_{count}.npy")
+    assert [len(np.load(tmp_path / f"plan_{k}.npy")) for k in (1, 2)] == [1, 2]
+    report = json.loads((tmp_path / "anchors_report.json").read_text())
+    assert report["plan_1"]["count"] == 1 and report["plan_2"]["count"] == 2
+
+
+def _network(data_dir: Path, overrides: list[str]):
+    """The train config's network built on anchors under ``data_dir``/anchors/synthetic (the shipped layout)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(Path(__file__).resolve().parents[1] / "conf")):
+        cfg = compose("train", overrides=[f"paths.data_dir={data_dir}", *overrides])
+    return instantiate(cfg.model.net)
+
+
+def test_an_anchor_count_override_is_used_or_refused_never_ignored(tmp_path):
+    counts = {"agent": 3, "map": 2, "plan": 2, "path": 1, "traj6": 2}
+    build_anchors(ClusteredSource(), "train", counts, tmp_path / "anchors" / "synthetic",
+                  file_name="{kind}_{count}.npy")
+    override = [f"anchors.counts.{k}={v}" for k, v in counts.items()]
+    net = _network(tmp_path, override)
+    assert (net.num_anchors("agent"), net.num_anchors("map"), net.num_anchors("plan")) == (3, 2, 2)
+    with pytest.raises(InstantiationException, match=r"anchors\.counts\.plan=5: .*plan_5\.npy.*has plan_2\.npy") as err:
+        _network(tmp_path, [*override, "anchors.counts.plan=5"])
+    assert isinstance(err.value.__cause__, FileNotFoundError)
+    np.save(tmp_path / "anchors" / "synthetic" / "map_2.npy", np.full((2, 20, 2), np.nan, np.float32))
+    with pytest.raises(InstantiationException, match=r"map_2\.npy \(task 'map'\): 2 of 2 anchors hold NaN") as err:
+        _network(tmp_path, override)  # checked before the network is built
+    assert isinstance(err.value.__cause__, AnchorError)
+
+
+def test_the_shipped_anchors_match_their_configured_counts():
+    root = Path(__file__).resolve().parents[1] / "data"
+    for preset in ("synthetic", "synthetic_paper"):
+        net = _network(root, [f"anchors={preset}"])
+        counts = OmegaConf.load(root.parent / "conf" / "anchors" / f"{preset}.yaml").counts
+        assert [net.num_anchors(t) for t in ("agent", "map", "plan")] == [counts.agent, counts.map, counts.plan]

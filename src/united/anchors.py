@@ -13,7 +13,8 @@ Choices (the paper is silent):
 * map anchors cluster the polylines resampled to 20 points (40-d vectors, driving order as stored);
 * trajectories cluster the full (x, y) sequences: plan = 8 poses x 0.5 s, traj6 = the first 6 poses, path =
   the 20 m path at 1 m; only samples whose targets are fully valid enter;
-* fewer GT samples than anchors is an error (sampling with replacement would only duplicate anchors).
+* fewer distinct GT samples than anchors is an error (sampling with replacement would only duplicate anchors,
+  k-means++ would draw NaN centres).
 """
 
 from __future__ import annotations
@@ -160,9 +161,11 @@ def build_anchors(source: FrameSource, split: str, counts: dict[str, int], out_d
         if not k:
             continue
         data = gt[kind]
-        if len(data) < k:
+        distinct = len(np.unique(data.reshape(len(data), -1), axis=0))  # k-means++ draws NaN centres past it
+        if distinct < k:
             raise ValueError(f"anchors: counts.{kind} = {k} but split '{split}' of {source.name} has only "
-                             f"{len(data)} ground-truth samples for '{kind}'; lower counts.{kind}")
+                             f"{len(data)} ground-truth samples for '{kind}' ({distinct} distinct); lower "
+                             f"counts.{kind}")
         if kind == "agent":
             anchors[kind] = agent_anchors(data, gt["agent_size"], k, seed)
             cov = coverage(data, anchors[kind][:, :3])

@@ -240,3 +240,34 @@ def test_lightning_predict_keeps_the_stream_order():
     dm_ref.setup("predict")
     reference = [b["sample_index"] for b in dm_ref.predict_dataloader()]
     assert [p.tolist() for p in predicted] == [r.tolist() for r in reference]
+
+
+def test_image_size_must_be_a_multiple_of_the_backbone_stride():
+    with pytest.raises(ValueError, match=r"data\.image_hw=\[60, 100\] is not a multiple of data\.image_stride=32 "
+                                         r".*\[64, 96\]"):
+        make_dm(image_hw=(60, 100), image_stride=32)
+    assert make_dm(image_hw=(64, 96), image_stride=32).hparams.image_hw == (64, 96)
+
+
+def test_prepare_generates_the_world_on_first_use_and_reuses_it_unchanged(tmp_path):
+    from functools import partial
+
+    from united.data.synthetic import SyntheticSource, ensure_synthetic
+
+    root = tmp_path / "synthetic"
+    settings = {"scenes": 3, "frames": 4, "image_size": (16, 32)}
+
+    def datamodule(**changed) -> ClipDataModule:
+        return ClipDataModule(partial(SyntheticSource, root), n_hist=1, n_future=1, image_hw=(16, 32),
+                              image_stride=16, prepare=partial(ensure_synthetic, root, **{**settings, **changed}))
+
+    datamodule().prepare_data()
+    stamps = {p: p.stat().st_mtime_ns for p in root.rglob("*")}
+    dm = datamodule()
+    dm.prepare_data()  # a second run of the same config
+    assert {p: p.stat().st_mtime_ns for p in root.rglob("*")} == stamps
+    dm.setup("fit")
+    assert len(dm.train_set) > 0
+    with pytest.raises(FileExistsError, match=r"other settings.*'frames': \(4, 5\)"):
+        datamodule(frames=5).prepare_data()
+    assert {p: p.stat().st_mtime_ns for p in root.rglob("*")} == stamps

@@ -230,3 +230,38 @@ def test_expert_is_comfortable_at_10hz():
     worst = {k: max(p[k] for p in peaks) for k in COMFORT}
     assert all(worst[k] <= bound for k, bound in COMFORT.items()), worst
     assert worst["decel"] > 1.0 and worst["lat"] > 1.0  # the seeds do brake and turn
+
+
+def test_generator_keeps_the_same_world_and_refuses_another_without_overwrite(dataset, tmp_path, capsys):
+    root = tmp_path / "w"
+    shutil.copytree(dataset, root)
+    stamps = {p: p.stat().st_mtime_ns for p in root.rglob("*")}
+    main(["--out", str(root), "--seed", "3", *TINY])  # the same settings: kept as it is, nothing rewritten
+    assert {p: p.stat().st_mtime_ns for p in root.rglob("*")} == stamps
+    before = _files(root)
+    for other in (["--seed", "4"], ["--seed", "3", "--noise"]):  # another seed, another render setting
+        with pytest.raises(SystemExit):
+            main(["--out", str(root), *other, *TINY])
+        assert "made with other settings" in capsys.readouterr().err and _files(root) == before
+    meta = json.loads((root / "meta.json").read_text())
+    (root / "meta.json").write_text(json.dumps({**meta, "version": meta["version"] - 1}))
+    with pytest.raises(SystemExit):  # a world of an older generator
+        main(["--out", str(root), "--seed", "3", *TINY])
+    assert "'version'" in capsys.readouterr().err
+    main(["--out", str(root), "--seed", "4", "--overwrite", *TINY])
+    assert json.loads((root / "meta.json").read_text())["seed"] == 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w"]  # no temporary directory left beside it
+    main(["--out", str(tmp_path / "fresh"), "--seed", "4", *TINY])
+    assert _files(root) == _files(tmp_path / "fresh")  # replaced by the whole world, nothing of the old one
+
+
+def test_overwrite_never_deletes_what_is_not_a_world(tmp_path, capsys):
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    with pytest.raises(SystemExit):
+        main(["--out", str(other), "--overwrite", *TINY])
+    assert "notes.txt" in capsys.readouterr().err and sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+    (tmp_path / "empty").mkdir()
+    main(["--out", str(tmp_path / "empty"), *TINY])  # an empty directory is fine
+    assert (tmp_path / "empty" / "meta.json").is_file()

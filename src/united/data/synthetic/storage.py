@@ -89,11 +89,15 @@ def frame_arrays(f: Frame) -> dict[str, np.ndarray]:
     return out
 
 
+def scene_seeds(dataset_seed: int, index: int) -> tuple[int, int]:
+    """(world seed, render seed) of scene ``index``: they depend only on (dataset seed, scene index)."""
+    return tuple(int(s.generate_state(1)[0]) for s in np.random.SeedSequence([dataset_seed, index]).spawn(2))
+
+
 def write_scene(root: Path, index: int, settings: DatasetSettings) -> str:
-    """Simulate, render and write one scene; its seed depends only on (dataset seed, scene index)."""
+    """Simulate, render and write one scene."""
     name = scene_name(index)
-    seed = np.random.SeedSequence([settings.seed, index])
-    world_seed, render_seed = (int(s.generate_state(1)[0]) for s in seed.spawn(2))
+    world_seed, render_seed = scene_seeds(settings.seed, index)
     world = World(world_seed, WorldConfig())
     snaps = simulate(world, settings.frames)
     cameras = rig_cameras(settings.rig, settings.image_size)
@@ -369,8 +373,8 @@ def _frame_from_arrays(data: dict, scene: str, index: int, cameras: Cameras) -> 
     polygons = {layer: _unragged(data, f"poly_{layer}") for layer in POLYGON_LAYERS}
     ego_future = EgoFuture(**{f.name: data[f"ego_{f.name}"] for f in fields(EgoFuture)})
     return Frame(token=f"{scene}_{index:03d}", scene=scene, index=index, timestamp=float(data["timestamp"]),
-                 cameras=cameras,
-                 ego=EgoState(data["ego2global"], data["velocity"], data["acceleration"], Command(int(data["command"]))),
+                 cameras=cameras, ego=EgoState(data["ego2global"], data["velocity"], data["acceleration"],
+                                               Command(int(data["command"]))),
                  agents=Agents(data["boxes"], data["velocities"], data["labels"], data["track_ids"], data["future"],
                                data["future_valid"]),
                  map=MapData(_unragged(data, "lines"), data["line_labels"], _unragged(data, "centerlines"),
