@@ -11,6 +11,7 @@ from united.data.geometry import transform_points
 from united.data.nuscenes import NuScenesSource, nuscenes_results, write_nuscenes_results
 from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Command, EgoFuture
 from united.data.sources import DataError, command_from_future, stable_track_id
+from united.metrics.detection import ATTRIBUTES
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +49,11 @@ def test_boxes_sizes_yaw_velocity_and_futures(source):
     f = source.load_frame("scene-0001", 1)
     labels = [AGENT_CLASSES[i] for i in f.agents.labels]
     assert labels == ["car", "pedestrian"]  # the animal has no detection class
+    assert [ATTRIBUTES[i] for i in f.agents.attributes] == [fx.ATTRIBUTE_OF["inst_car"], fx.ATTRIBUTE_OF["inst_ped"]]
+    assert f.agents.select(np.array([1])).attributes.tolist() == [ATTRIBUTES.index("pedestrian.moving")]
+    from united.data.targets import agent_targets
+    padded, _ = agent_targets(f.agents, (-50, 50, -50, 50), 4)  # the batch's gt_attributes, -1 padded
+    assert padded["gt_attributes"].tolist() == [*f.agents.attributes.tolist(), -1, -1]
     car = f.agents.boxes[0]
     np.testing.assert_allclose(car[:2], fx.CAR_ROAD - [fx.SPEED * 0.5, 0], atol=1e-4)
     np.testing.assert_allclose(car[3:6], [4.6, 1.9, 1.6], atol=1e-6)  # w, l, h -> l, w, h
@@ -121,5 +127,7 @@ def test_detection_export_passes_the_official_eval(source, data, tmp_path):
     summary = DetectionEval(source.nusc, config_factory("detection_cvpr_2019"), str(tmp_path / "det.json"),
                             "tiny_val", str(tmp_path / "out"), verbose=False).main(plot_examples=0, render_curves=False)
     assert summary["mean_ap"] == pytest.approx(0.1)  # car AP 1, the nine absent classes 0
+    assert rec["attribute_name"] == "vehicle.parked"  # the submission rule for a car standing still
+    assert summary["label_tp_errors"]["car"]["attr_err"] == 0.0  # ... which the GT's attribute confirms
     trk = nuscenes_results(preds, poses, tracking=True)["results"][f.token][0]
     assert trk["tracking_name"] == "car" and trk["tracking_id"] == str(stable_track_id("inst_car_b"))

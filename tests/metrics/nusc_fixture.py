@@ -16,7 +16,7 @@ import numpy as np
 
 from united.data.geometry import pose_matrix, rotate_vectors, transform_boxes
 from united.data.schema import AGENT_CLASSES
-from united.metrics.detection import BoxSet
+from united.metrics.detection import ATTRIBUTES, BoxSet, attribute_name
 
 # nuScenes category of each of our AGENT_CLASSES used in the fixture (devkit maps them back).
 CATEGORY_OF_CLASS: dict[str, str] = {
@@ -24,6 +24,15 @@ CATEGORY_OF_CLASS: dict[str, str] = {
     "construction_vehicle": "vehicle.construction", "pedestrian": "human.pedestrian.adult",
     "motorcycle": "vehicle.motorcycle", "bicycle": "vehicle.bicycle", "traffic_cone": "movable_object.trafficcone",
     "barrier": "movable_object.barrier",
+}
+# attributes an annotator may give each class (nuScenes' attribute table; cones and barriers have none)
+ATTRIBUTES_OF_CLASS: dict[str, tuple[str, ...]] = {
+    "car": ("vehicle.moving", "vehicle.parked", "vehicle.stopped"), "truck": ("vehicle.moving", "vehicle.parked"),
+    "bus": ("vehicle.moving", "vehicle.stopped"), "trailer": ("vehicle.parked",),
+    "construction_vehicle": ("vehicle.parked",), "motorcycle": ("cycle.with_rider", "cycle.without_rider"),
+    "bicycle": ("cycle.with_rider", "cycle.without_rider"),
+    "pedestrian": ("pedestrian.moving", "pedestrian.standing", "pedestrian.sitting_lying_down"),
+    "traffic_cone": (), "barrier": (),
 }
 
 
@@ -36,6 +45,7 @@ class FixtureSample:
     gt_boxes_global: np.ndarray  # (N, 7) x, y, z, l, w, h, yaw
     gt_labels: np.ndarray  # (N,) AGENT_CLASSES index
     gt_instance: list[str] = field(default_factory=list)
+    gt_attributes: np.ndarray | None = None  # (N,) ATTRIBUTES index, -1 none
 
 
 def yaw_to_quaternion(yaw: float) -> list[float]:
@@ -61,6 +71,7 @@ def _instances(rng: np.random.Generator, labels: list[int]) -> tuple[np.ndarray,
 def build_samples(seed: int = 0, labels: list[int] | None = None) -> list[FixtureSample]:
     """Deterministic scenes: the ego drives forward and turns slightly; agents move at constant velocity."""
     rng = np.random.default_rng(seed)
+    attr_rng = np.random.default_rng(seed + 1000)  # its own stream: the boxes of a seed stay what they were
     labels = labels if labels is not None else [0, 0, 5, 5, 1, 9, 8, 7]
     samples = []
     for s in range(2):
@@ -71,8 +82,11 @@ def build_samples(seed: int = 0, labels: list[int] | None = None) -> list[Fixtur
             ego = start @ pose_matrix(4.0 * k, 0.2 * k, 0.05 * k)
             g = g0.copy()
             g[:, :2] += 0.5 * k * (vel @ start[:2, :2].T)
+            choices = [ATTRIBUTES_OF_CLASS[AGENT_CLASSES[c]] for c in labels]
+            attrs = np.array([ATTRIBUTES.index(attr_rng.choice(c)) if c else -1 for c in choices])
             samples.append(FixtureSample(f"s{s}_{k}", f"scene-{s:04d}", 1_500_000_000_000_000 + s * 10**8 + k * 500_000,
-                                         ego, g, np.array(labels), [f"inst{s}_{i}" for i in range(len(labels))]))
+                                         ego, g, np.array(labels), [f"inst{s}_{i}" for i in range(len(labels))],
+                                         attrs))
     return samples
 
 
@@ -91,7 +105,7 @@ def write_nuscenes(root: Path, samples: list[FixtureSample], version: str = "v1.
     tables["map"] = [{"token": "map0", "log_tokens": ["log0"], "category": "semantic_prior",
                       "filename": "maps/tiny.png"}]
     tables["category"] = [{"token": f"cat_{n}", "name": n, "description": n} for n in CATEGORY_OF_CLASS.values()]
-    tables["attribute"] = [{"token": "attr_moving", "name": "vehicle.moving", "description": ""}]
+    tables["attribute"] = [{"token": f"attr_{a}", "name": a, "description": ""} for a in ATTRIBUTES]
     tables["visibility"] = [{"token": str(i), "level": f"v{i}", "description": ""} for i in range(1, 5)]
     tables["calibrated_sensor"] = [{"token": "cs_lidar", "sensor_token": "sensor_lidar", "translation": [0, 0, 1.8],
                                     "rotation": [1, 0, 0, 0], "camera_intrinsic": []}]
@@ -116,12 +130,14 @@ def write_nuscenes(root: Path, samples: list[FixtureSample], version: str = "v1.
             for i, (box, lab, inst) in enumerate(zip(s.gt_boxes_global, s.gt_labels, s.gt_instance)):
                 instances.setdefault(inst, [CATEGORY_OF_CLASS[AGENT_CLASSES[lab]]]).append(f"ann_{s.token}_{i}")
     for s in samples:  # annotations, linked along each instance
-        for i, (box, inst) in enumerate(zip(s.gt_boxes_global, s.gt_instance)):
+        attrs = s.gt_attributes if s.gt_attributes is not None else np.full(len(s.gt_instance), -1)
+        for i, (box, inst, attr) in enumerate(zip(s.gt_boxes_global, s.gt_instance, attrs)):
             anns = instances[inst][1:]
             k = anns.index(f"ann_{s.token}_{i}")
             tables["sample_annotation"].append({
                 "token": f"ann_{s.token}_{i}", "sample_token": s.token, "instance_token": inst,
-                "visibility_token": "4", "attribute_tokens": [], "translation": box[:3].tolist(),
+                "visibility_token": "4", "attribute_tokens": [f"attr_{ATTRIBUTES[attr]}"] if attr >= 0 else [],
+                "translation": box[:3].tolist(),
                 "size": [box[4], box[3], box[5]], "rotation": yaw_to_quaternion(box[6]),
                 "prev": anns[k - 1] if k else "", "next": anns[k + 1] if k + 1 < len(anns) else "",
                 "num_lidar_pts": 10, "num_radar_pts": 0})
@@ -151,7 +167,7 @@ def ego_frame_gt(samples: list[FixtureSample]) -> list[BoxSet]:
     for s, vel in zip(samples, gt_velocity_global(samples)):
         global2ego = np.linalg.inv(s.ego2global)
         out.append(BoxSet(transform_boxes(s.gt_boxes_global, global2ego), rotate_vectors(vel, global2ego),
-                          s.gt_labels, track_ids=np.array(s.gt_instance)))
+                          s.gt_labels, track_ids=np.array(s.gt_instance), attributes=s.gt_attributes))
     return out
 
 
@@ -198,7 +214,7 @@ def write_results(path: Path, samples: list[FixtureSample], preds: list[BoxSet],
             if tracking:
                 row.update(tracking_id=str(p.track_ids[i]), tracking_name=name, tracking_score=score)
             else:
-                row.update(detection_name=name, detection_score=score, attribute_name="")
+                row.update(detection_name=name, detection_score=score, attribute_name=attribute_name(p.attributes[i]))
             rows.append(row)
         results[s.token] = rows
     meta = {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False}

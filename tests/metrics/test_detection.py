@@ -3,7 +3,7 @@ import pytest
 
 from nusc_fixture import build_samples, ego_frame_gt, noisy_boxes, write_nuscenes, write_results
 from united.data.schema import AGENT_CLASSES
-from united.metrics.detection import BoxSet, nuscenes_detection
+from united.metrics.detection import ATTRIBUTES, BoxSet, nuscenes_detection, predicted_attributes
 
 CAR, PED = AGENT_CLASSES.index("car"), AGENT_CLASSES.index("pedestrian")
 
@@ -35,6 +35,33 @@ def test_equals_devkit_detection_eval(tmp_path):
             assert ap == pytest.approx(official["label_aps"][name][th], abs=1e-6), (name, th)
     for m, err in ours["tp_errors"].items():
         assert err == pytest.approx(official["tp_errors"][m], abs=1e-6, nan_ok=True), m
+    assert 0.05 < ours["tp_errors"]["attr_err"] < 0.95  # GT attributes scored against the rule's, not NaN
+    for name in AGENT_CLASSES:
+        assert ours["label_tp_errors"][name]["attr_err"] == pytest.approx(
+            official["label_tp_errors"][name]["attr_err"], abs=1e-6, nan_ok=True), name
+
+
+def test_predicted_attributes_follow_the_submission_rule():
+    """mmdet3d / BEVFormer: the class's moving attribute above 0.2 m/s, else its stopped one; none for cones."""
+    names = ["car", "car", "bus", "bus", "pedestrian", "pedestrian", "bicycle", "motorcycle", "traffic_cone"]
+    speed = [0.1, 0.3, 0.0, 5.0, 0.2, 1.0, 0.0, 3.0, 2.0]
+    got = predicted_attributes([AGENT_CLASSES.index(n) for n in names], np.c_[np.zeros(9), speed])
+    assert [ATTRIBUTES[i] if i >= 0 else "" for i in got] == [
+        "vehicle.parked", "vehicle.moving", "vehicle.stopped", "vehicle.moving", "pedestrian.standing",
+        "pedestrian.moving", "cycle.without_rider", "cycle.with_rider", ""]
+
+
+def test_attribute_error_counts_mismatches_and_skips_gt_without_attribute():
+    parked = ATTRIBUTES.index("vehicle.parked")
+    gt = [BoxSet([[10, 0, 0, 4, 2, 1.5, 0.0], [20, 0, 0, 4, 2, 1.5, 0.0]], [[0, 0]] * 2, [CAR, CAR],
+                 attributes=[parked, parked])]
+    pred = [BoxSet(gt[0].boxes, [[0, 0]] * 2, [CAR, CAR], scores=[0.9, 0.8])]  # still: the rule says parked
+    aae = lambda: nuscenes_detection(pred, gt)["label_tp_errors"]["car"]["attr_err"]  # noqa: E731
+    assert aae() == 0.0
+    gt[0].attributes[1] = ATTRIBUTES.index("vehicle.stopped")  # waiting, not parked: the rule is wrong there
+    assert 0.0 < aae() < 1.0
+    gt[0].attributes[:] = -1
+    assert aae() == 1.0  # every attr_acc NaN: the devkit's 1
 
 
 def test_perfect_predictions_give_map_one_for_present_classes():
@@ -75,8 +102,9 @@ def test_torchmetrics_wrapper_equals_functional_and_drops_duplicates():
     from united.metrics.collection import DetectionMAP
 
     torch.manual_seed(0)
-    gts = [BoxSet([[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]], [[1, 0], [0, 1]], [CAR, PED])
-           for _ in range(2)]
+    gts = [BoxSet([[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]], [[1, 0], [0, 1]], [CAR, PED],
+                  attributes=[ATTRIBUTES.index("vehicle.moving"), ATTRIBUTES.index(a)])
+           for a in ("pedestrian.moving", "pedestrian.standing")]
     preds = noisy_boxes(gts, seed=2)
     pad = lambda arrs, w: torch.stack([torch.nn.functional.pad(torch.as_tensor(a, dtype=torch.float64),  # noqa: E731
                                                                (0, 0, 0, 8 - len(a))) for a in arrs])
@@ -84,6 +112,7 @@ def test_torchmetrics_wrapper_equals_functional_and_drops_duplicates():
         return {"sample_index": torch.tensor(idx), "gt_boxes": pad([gts[i].boxes for i in idx], 7),
                 "gt_velocity": pad([gts[i].velocity for i in idx], 2),
                 "gt_labels": pad([gts[i].labels[:, None] for i in idx], 1)[..., 0].long(),
+                "gt_attributes": pad([gts[i].attributes[:, None] for i in idx], 1)[..., 0].long(),
                 "gt_agent_mask": torch.arange(8)[None] < torch.tensor([len(gts[i]) for i in idx])[:, None]}
     def pred(idx):
         return {"boxes": pad([preds[i].boxes for i in idx], 7), "velocity": pad([preds[i].velocity for i in idx], 2),
@@ -96,3 +125,4 @@ def test_torchmetrics_wrapper_equals_functional_and_drops_duplicates():
     expected = nuscenes_detection(preds, gts)
     out = metric.compute()
     assert float(out["mAP"]) == pytest.approx(expected["mAP"]) and float(out["NDS"]) == pytest.approx(expected["NDS"])
+    assert expected["tp_errors"]["attr_err"] < 1.0  # the GT attributes reached the metric

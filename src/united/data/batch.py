@@ -21,7 +21,7 @@ Conditioning (current frame):
     ego_status   (B,4) float32          vx, vy, ax, ay in the ego frame
 Agents of the current frame inside the perception range, padded (pad: label -1, track id -1, mask False):
     gt_boxes (B,Na,7) float32 x,y,z,l,w,h,yaw | gt_velocity (B,Na,2) float32 | gt_labels (B,Na) long
-    gt_track_ids (B,Na) long | gt_agent_mask (B,Na) bool
+    gt_track_ids (B,Na) long | gt_attributes (B,Na) long, -1 none (optional) | gt_agent_mask (B,Na) bool
     gt_agent_future (B,Na,12,2) float32     absolute future centres (0.5..6 s) in the current ego frame
     gt_agent_future_mask (B,Na,12) bool
 Map of the current frame clipped to the BEV range, each element resampled to 20 points (pad label -1):
@@ -52,6 +52,7 @@ BATCH_SPEC: dict[str, tuple[torch.dtype, tuple[str | int, ...]]] = {
     "gt_velocity": (torch.float32, ("B", "Na", 2)),
     "gt_labels": (torch.int64, ("B", "Na")),
     "gt_track_ids": (torch.int64, ("B", "Na")),
+    "gt_attributes": (torch.int64, ("B", "Na")),
     "gt_agent_mask": (torch.bool, ("B", "Na")),
     "gt_agent_future": (torch.float32, ("B", "Na", 12, 2)),
     "gt_agent_future_mask": (torch.bool, ("B", "Na", 12)),
@@ -66,7 +67,7 @@ BATCH_SPEC: dict[str, tuple[torch.dtype, tuple[str | int, ...]]] = {
     "gt_speed_mask": (torch.bool, ("B", 6)),
 }
 LIST_KEYS = ("token", "scene")
-OPTIONAL_KEYS = ("img",)
+OPTIONAL_KEYS = ("img", "gt_attributes")
 
 
 def collate_clips(samples: list[dict]) -> dict:

@@ -6,7 +6,8 @@ compensated into the reference ego frame: cam2ego = inv(ego2global_ref) @ ego2gl
 Ego velocity/acceleration come from the key-frame poses (nuScenes has no per-sample ego state; see
 ``sources.ego_motion``); the command is derived from the future pose (``sources.command_from_future``).
 Categories map to AGENT_CLASSES with the devkit's ``category_to_detection_name``; categories it leaves out
-(animals, bicycle racks, debris ...) are dropped as in the official detection eval.
+(animals, bicycle racks, debris ...) are dropped as in the official detection eval. Attributes: the annotation's
+one ``attribute_tokens`` entry (none: -1), read as the devkit's ``load_gt``, so AAE / NDS are the devkit's.
 """
 
 from __future__ import annotations
@@ -26,18 +27,12 @@ from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Agents, Cameras, EgoS
 from united.data.sources import (DEFAULT_BEV_RANGE, DataError, SkipCounter, SkippingSource, TrackFrame,
                                  agent_futures, command_from_future, crop_lines, ego_future, ego_motion, local_polygons,
                                  quaternion_to_matrix, read_image, rigid, stable_track_id, warn_once)
+from united.metrics.detection import ATTRIBUTES, attribute_name, predicted_attributes
 
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
 REFERENCE_CHANNEL = "LIDAR_TOP"
 MAP_QUERY_RADIUS_M = 80.0
 TRACKING_CLASSES = ("bicycle", "bus", "car", "motorcycle", "pedestrian", "trailer", "truck")  # tracking_nips_2019
-# mmdet3d's default attribute per class for submissions (moving when faster than 0.2 m/s).
-_ATTRIBUTES = {"car": ("vehicle.parked", "vehicle.moving"), "truck": ("vehicle.parked", "vehicle.moving"),
-               "bus": ("vehicle.stopped", "vehicle.moving"), "trailer": ("vehicle.parked", "vehicle.moving"),
-               "construction_vehicle": ("vehicle.parked", "vehicle.moving"),
-               "pedestrian": ("pedestrian.standing", "pedestrian.moving"),
-               "motorcycle": ("cycle.without_rider", "cycle.with_rider"),
-               "bicycle": ("cycle.without_rider", "cycle.with_rider"), "traffic_cone": ("", ""), "barrier": ("", "")}
 
 
 def _pose(record: dict) -> np.ndarray:
@@ -160,13 +155,27 @@ class NuScenesSource(SkippingSource):
         boxes = transform_boxes(glob, g2e)
         vel = np.nan_to_num(np.stack([self.nusc.box_velocity(a["token"])[:2] for a in anns]))
         tids = np.asarray([stable_track_id(a["instance_token"]) for a in anns], np.int64)
+        attributes = np.asarray([self._attribute(a) for a in anns], np.int64)
         later = []
         for s in samples[index + 1:]:
             nxt, _ = self._annotations(s)
             later.append(TrackFrame(np.asarray([stable_track_id(a["instance_token"]) for a in nxt], np.int64),
                                     np.asarray([a["translation"][:2] for a in nxt], np.float64).reshape(-1, 2)))
         fut, valid = agent_futures(tids, later, g2e)
-        return Agents(boxes.astype(np.float32), rotate_vectors(vel, g2e).astype(np.float32), labels, tids, fut, valid)
+        return Agents(boxes.astype(np.float32), rotate_vectors(vel, g2e).astype(np.float32), labels, tids, fut, valid,
+                      attributes)
+
+    def _attribute(self, ann: dict) -> int:
+        """ATTRIBUTES index of an annotation, -1 without; the devkit's load_gt allows at most one."""
+        tokens = ann["attribute_tokens"]
+        if len(tokens) > 1:
+            raise DataError(f"{self.root / self.version}/sample_annotation.json: annotation {ann['token']} has "
+                            f"{len(tokens)} attribute_tokens (the devkit allows at most one)")
+        name = self.nusc.get("attribute", tokens[0])["name"] if tokens else None
+        if name is not None and name not in ATTRIBUTES:
+            raise DataError(f"{self.root / self.version}/attribute.json: unknown attribute '{name}' "
+                            f"(annotation {ann['token']})")
+        return -1 if name is None else ATTRIBUTES.index(name)
 
     def _map(self, scene: str, ego2global: np.ndarray) -> MapData:
         location = self.nusc.get("log", self._scene_by_name[scene]["log_token"])["location"]
@@ -252,8 +261,8 @@ def _box_record(token: str, e2g: np.ndarray, p: dict, i: int, tracking: bool) ->
         rec.update(tracking_id=str(int(p["track_ids"][i])), tracking_name=name,
                    tracking_score=float(p["scores"][i]))
     else:
-        rec.update(detection_name=name, detection_score=float(p["scores"][i]),
-                   attribute_name=_ATTRIBUTES[name][int(np.hypot(*vel) > 0.2)])
+        attr = p["attributes"][i] if "attributes" in p else predicted_attributes([p["labels"][i]], vel[None])[0]
+        rec.update(detection_name=name, detection_score=float(p["scores"][i]), attribute_name=attribute_name(attr))
     return rec
 
 

@@ -103,6 +103,7 @@ class Agents:
     track_ids: np.ndarray  # (N,) int64, persistent across the frames of a scene
     future: np.ndarray  # (N, 12, 2) future centre positions in THIS frame's ego frame
     future_valid: np.ndarray  # (N, 12) bool
+    attributes: np.ndarray | None = None  # (N,) int64 index into metrics.detection.ATTRIBUTES, -1 none; nuScenes
 
     @classmethod
     def empty(cls) -> "Agents":
@@ -118,7 +119,8 @@ class Agents:
 
     def select(self, keep: np.ndarray) -> "Agents":
         return Agents(self.boxes[keep], self.velocities[keep], self.labels[keep],
-                      self.track_ids[keep], self.future[keep], self.future_valid[keep])
+                      self.track_ids[keep], self.future[keep], self.future_valid[keep],
+                      None if self.attributes is None else self.attributes[keep])
 
 
 @dataclass

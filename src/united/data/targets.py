@@ -66,6 +66,7 @@ def agent_targets(agents: Agents, perception_range, max_agents: int) -> tuple[di
         "gt_velocity": pad(kept.velocities, max_agents, 0, np.float32),
         "gt_labels": pad(kept.labels, max_agents, -1, np.int64),
         "gt_track_ids": pad(kept.track_ids, max_agents, -1, np.int64),
+        "gt_attributes": pad([] if kept.attributes is None else kept.attributes, max_agents, -1, np.int64),
         "gt_agent_mask": np.arange(max_agents) < len(kept),
         "gt_agent_future": pad(kept.future, max_agents, 0, np.float32),
         "gt_agent_future_mask": pad(kept.future_valid, max_agents, False, bool),

@@ -23,7 +23,7 @@ def _rank() -> int:
 
 
 class DetectionMAP(Metric):
-    """nuScenes mAP / NDS over the epoch. Rows: key, x, y, z, l, w, h, yaw, vx, vy, label, score."""
+    """nuScenes mAP / NDS over the epoch. Rows: key, x, y, z, l, w, h, yaw, vx, vy, label, score, GT attribute."""
 
     full_state_update = False
 
@@ -40,10 +40,11 @@ class DetectionMAP(Metric):
         return keys
 
     @staticmethod
-    def _rows(key, boxes, velocity, labels, scores, valid) -> torch.Tensor:
-        """(Nvalid, 12) float64 rows of one sample."""
+    def _rows(key, boxes, velocity, labels, scores, valid, attributes) -> torch.Tensor:
+        """(Nvalid, 13) float64 rows of one sample."""
         n = int(valid.sum())
-        cols = [key.expand(n, 1), boxes[valid], velocity[valid], labels[valid, None].double(), scores[valid, None]]
+        cols = [key.expand(n, 1), boxes[valid], velocity[valid], labels[valid, None].double(), scores[valid, None],
+                attributes[valid, None]]
         return torch.cat([c.double() for c in cols], 1)
 
     def update(self, pred: dict, batch: dict) -> None:
@@ -52,11 +53,15 @@ class DetectionMAP(Metric):
         keys = self._keys(len(batch["sample_index"]))
         for b, key in enumerate(keys):
             k = key.view(1, 1)
+            # predictions' attributes come from the submission rule (-1 here); GT's from the dataset, -1 none
             self.pred_rows.append(self._rows(k, pred["boxes"][b], pred["velocity"][b], pred["labels"][b],
-                                             pred["scores"][b], pred["mask"][b].bool()))
-            gt_valid = batch["gt_agent_mask"][b].bool()
+                                             pred["scores"][b], pred["mask"][b].bool(),
+                                             torch.full_like(pred["labels"][b], -1)))
+            gt_attributes = batch["gt_attributes"][b] if "gt_attributes" in batch else \
+                torch.full_like(batch["gt_labels"][b], -1)
             self.gt_rows.append(self._rows(k, batch["gt_boxes"][b], batch["gt_velocity"][b], batch["gt_labels"][b],
-                                           torch.zeros_like(batch["gt_labels"][b], dtype=torch.float64), gt_valid))
+                                           torch.zeros_like(batch["gt_labels"][b], dtype=torch.float64),
+                                           batch["gt_agent_mask"][b].bool(), gt_attributes))
         self.samples.append(torch.stack([batch["sample_index"].double().cpu(), keys], 1))
 
     def compute(self) -> dict:
@@ -65,10 +70,12 @@ class DetectionMAP(Metric):
         for idx, key in sorted(samples.tolist(), key=lambda s: s[1]):
             first.setdefault(idx, key)
         preds, gts = dim_zero_cat(self.pred_rows).cpu().numpy(), dim_zero_cat(self.gt_rows).cpu().numpy()
-        to_set = lambda r, s: BoxSet(r[:, 1:8], r[:, 8:10], r[:, 10].astype(np.int64), s)  # noqa: E731
         keys = sorted(first.values())
-        res = nuscenes_detection([to_set(preds[preds[:, 0] == k], preds[preds[:, 0] == k, 11]) for k in keys],
-                                 [to_set(gts[gts[:, 0] == k], None) for k in keys])
+        pred_sets = [BoxSet(r[:, 1:8], r[:, 8:10], r[:, 10].astype(np.int64), r[:, 11])
+                     for r in (preds[preds[:, 0] == k] for k in keys)]
+        gt_sets = [BoxSet(r[:, 1:8], r[:, 8:10], r[:, 10].astype(np.int64), attributes=r[:, 12].astype(np.int64))
+                   for r in (gts[gts[:, 0] == k] for k in keys)]
+        res = nuscenes_detection(pred_sets, gt_sets)
         return {"mAP": torch.tensor(res["mAP"]), "NDS": torch.tensor(res["NDS"])}
 
 

@@ -4,9 +4,10 @@ Follows nuscenes-devkit 1.2 ``eval/detection/algo.py`` step by step, so that on 
 official ``DetectionEval`` (checked by ``tests/metrics/test_detection.py``). Centre distances, yaw differences and
 velocity errors do not change under the rigid ego->global transform, so ego-frame inputs give the global result.
 
-Attributes: our schema carries none. GT therefore has no attribute, which the devkit scores as ``attr_acc = NaN``
-for every match, turning AAE into 1 for every class (NaN for cone/barrier) — exactly the devkit's verdict on
-attribute-less GT. NDS is thus at most 0.9 here; compare with published NDS only through mAP and the other 4 TP errors.
+Attributes (AAE): GT carries the dataset's attribute (nuScenes' ``attribute_tokens``; index into ATTRIBUTES, -1
+none); predictions get theirs by the rule the field submits with (mmdet3d / BEVFormer ``NuScenesDataset``
+``_format_bbox``: per class a stopped and a moving attribute, moving above 0.2 m/s), unless they bring their own.
+A GT box without attribute scores ``attr_acc = NaN`` as in the devkit (datasets without attributes: AAE 1).
 Not reproduced (a loader concern): the lidar/radar point-count filter and the bike-rack filter of ``filter_eval_boxes``.
 """
 
@@ -29,17 +30,43 @@ NAN_TP_METRICS: dict[str, tuple[str, ...]] = {
     "barrier": ("attr_err", "vel_err"),
 }
 N_RECALL = 101  # recall interpolation points of the devkit
+# nuscenes-devkit eval/detection/constants.py ATTRIBUTE_NAMES
+ATTRIBUTES: tuple[str, ...] = ("pedestrian.moving", "pedestrian.sitting_lying_down", "pedestrian.standing",
+                               "cycle.with_rider", "cycle.without_rider", "vehicle.moving", "vehicle.parked",
+                               "vehicle.stopped")
+# (stopped, moving) attribute per class of mmdet3d's / BEVFormer's submissions; None: no attribute
+_RULE = {"car": ("vehicle.parked", "vehicle.moving"), "truck": ("vehicle.parked", "vehicle.moving"),
+         "trailer": ("vehicle.parked", "vehicle.moving"), "construction_vehicle": ("vehicle.parked", "vehicle.moving"),
+         "bus": ("vehicle.stopped", "vehicle.moving"), "pedestrian": ("pedestrian.standing", "pedestrian.moving"),
+         "motorcycle": ("cycle.without_rider", "cycle.with_rider"),
+         "bicycle": ("cycle.without_rider", "cycle.with_rider"), "traffic_cone": (None, None), "barrier": (None, None)}
+MOVING_SPEED = 0.2  # m/s
+_RULE_INDEX = np.array([[-1 if a is None else ATTRIBUTES.index(a) for a in _RULE[c]] for c in AGENT_CLASSES])
+
+
+def attribute_name(index: int) -> str:
+    """Devkit attribute name of an ATTRIBUTES index ('' for -1)."""
+    return "" if index < 0 else ATTRIBUTES[index]
+
+
+def predicted_attributes(labels: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """(N,) ATTRIBUTES indices by the submission rule: the class's moving attribute above MOVING_SPEED."""
+    moving = np.hypot(*np.asarray(velocity, np.float64).reshape(-1, 2).T) > MOVING_SPEED
+    return _RULE_INDEX[np.asarray(labels, np.int64), moving.astype(np.int64)]
 
 
 @dataclass
 class BoxSet:
-    """Boxes of one sample in its ego frame; ``scores`` is None for GT, ``track_ids`` only for tracking."""
+    """Boxes of one sample in its ego frame; ``scores`` is None for GT, ``track_ids`` only for tracking;
+    ``attributes`` index ATTRIBUTES (-1 none): GT's from the dataset (None: none), predictions' by default from
+    ``predicted_attributes``."""
 
     boxes: np.ndarray  # (N, 7) x, y, z, l, w, h, yaw
     velocity: np.ndarray  # (N, 2)
     labels: np.ndarray  # (N,) index into AGENT_CLASSES
     scores: np.ndarray | None = None  # (N,)
     track_ids: np.ndarray | None = None  # (N,)
+    attributes: np.ndarray | None = None  # (N,)
 
     def __post_init__(self) -> None:
         self.boxes = np.asarray(self.boxes, np.float64).reshape(-1, 7)
@@ -50,6 +77,13 @@ class BoxSet:
             self.scores = np.asarray(self.scores, np.float64).reshape(n)
         if self.track_ids is not None:
             self.track_ids = np.asarray(self.track_ids).reshape(n)
+        if self.attributes is None and self.scores is not None:
+            self.attributes = predicted_attributes(self.labels, self.velocity) if n else np.zeros(0, np.int64)
+        if self.attributes is not None:
+            self.attributes = np.asarray(self.attributes, np.int64).reshape(n)
+            if n and (self.attributes.min() < -1 or self.attributes.max() >= len(ATTRIBUTES)):
+                raise ValueError(f"BoxSet.attributes must index ATTRIBUTES (or be -1), got "
+                                 f"{sorted(set(self.attributes.tolist()))}")
         if n and (self.labels.min() < 0 or self.labels.max() >= len(AGENT_CLASSES)):
             raise ValueError(f"BoxSet.labels must index AGENT_CLASSES (0..{len(AGENT_CLASSES) - 1}), got "
                              f"{sorted(set(self.labels.tolist()))}")
@@ -61,7 +95,8 @@ class BoxSet:
 
     def select(self, keep: np.ndarray) -> "BoxSet":
         opt = lambda a: None if a is None else a[keep]  # noqa: E731
-        return BoxSet(self.boxes[keep], self.velocity[keep], self.labels[keep], opt(self.scores), opt(self.track_ids))
+        return BoxSet(self.boxes[keep], self.velocity[keep], self.labels[keep], opt(self.scores), opt(self.track_ids),
+                      opt(self.attributes))
 
     def within_class_range(self, class_range: dict[str, float]) -> "BoxSet":
         """Drop boxes beyond their class range (xy distance to the ego origin), as ``filter_eval_boxes``."""
@@ -124,9 +159,10 @@ def _flatten(samples: list[BoxSet], cls: int) -> tuple[np.ndarray, BoxSet]:
     """Boxes of one class from all samples, with the sample index of each (in input order)."""
     sample_idx = np.concatenate([np.full(int((s.labels == cls).sum()), i) for i, s in enumerate(samples)] + [[]])
     parts = [s.select(s.labels == cls) for s in samples]
-    scores = None if samples[0].scores is None else np.concatenate([p.scores for p in parts])
-    flat = BoxSet(np.concatenate([p.boxes for p in parts]), np.concatenate([p.velocity for p in parts]),
-                  np.concatenate([p.labels for p in parts]), scores)
+    cat = lambda key: np.concatenate([getattr(p, key) for p in parts])  # noqa: E731
+    attributes = np.concatenate([np.full(len(p), -1) if p.attributes is None else p.attributes for p in parts])
+    flat = BoxSet(cat("boxes"), cat("velocity"), cat("labels"), None if samples[0].scores is None else cat("scores"),
+                  attributes=attributes)
     return sample_idx.astype(np.int64), flat
 
 
@@ -167,7 +203,9 @@ def _curves(pred: BoxSet, gt_matched: BoxSet, is_tp: np.ndarray, n_gt: int, name
         "vel_err": np.linalg.norm(gt_matched.velocity - p.velocity, axis=-1),
         "scale_err": 1 - scale_iou(gt_matched.boxes[:, 3:6], p.boxes[:, 3:6]),
         "orient_err": np.abs(angle_diff(gt_matched.boxes[:, 6], p.boxes[:, 6], period)),
-        "attr_err": np.full(len(p), np.nan),  # no attributes in GT: the devkit's attr_acc is NaN
+        # 1 - attr_acc; the devkit's attr_acc is NaN for GT without attribute
+        "attr_err": np.where(gt_matched.attributes >= 0, (gt_matched.attributes != p.attributes).astype(float),
+                             np.nan),
     }
     errors = {m: np.interp(confidence[::-1], p.scores[::-1], cummean(v)[::-1])[::-1] for m, v in raw.items()}
     return MetricCurve(precision, confidence, errors)
