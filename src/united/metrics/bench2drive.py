@@ -84,11 +84,12 @@ def junction_completion(first_junction_index: int, n_waypoints: int) -> float:
 
 
 def outside_lanes_pct(messages: list[str]) -> float:
-    """Percentage in the OUTSIDE_ROUTE_LANES message ('... 12.34% of the route ...'); 0 when absent."""
+    """Percentage in the OUTSIDE_ROUTE_LANES message ('... about 3.2 meters (12.34% of the completed route)' in
+    atomic_criteria.py); 0 when absent."""
     for m in messages:
         for word in m.split():
             if word.endswith("%"):
-                return float(word.rstrip("%"))
+                return float(word.strip("(%"))
     return 0.0
 
 

@@ -1,0 +1,70 @@
+"""Drivers of the closed loop: ``act(frame) -> Plan`` every 0.5 s, or None to let the world's privileged
+expert (route following, IDM, signals: ``World.step(None)``) drive."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from united.agents import build_agent
+from united.closedloop.controller import Plan
+from united.data.schema import Clip, Frame
+
+
+class Driver(Protocol):
+    name: str
+    needs_images: bool
+
+    def reset(self) -> None: ...
+
+    def act(self, frame: Frame) -> Plan | None: ...
+
+
+class ExpertDriver:
+    name, needs_images = "expert", False
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, frame: Frame) -> None:
+        return None
+
+
+class BaselineDriver:
+    """An open-loop baseline planner of ``united.agents`` (its 8 x 3 trajectory), followed by the controller."""
+
+    needs_images = False
+
+    def __init__(self, name: str) -> None:
+        self.name, self.planner = name, build_agent(name)
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, frame: Frame) -> Plan:
+        return Plan(self.planner.plan(Clip(history=[], current=frame)))
+
+
+class ModelDriver:
+    """A checkpoint (``united.agents.model.ModelPlanner``): streaming predict, memory reset per route."""
+
+    name, needs_images = "UniTeD", True
+
+    def __init__(self, ckpt_path: str, device: str = "cpu") -> None:
+        from united.agents.model import ModelPlanner
+
+        self.planner = ModelPlanner.from_checkpoint(ckpt_path, device)
+
+    def reset(self) -> None:
+        self.planner.reset()
+
+    def act(self, frame: Frame) -> Plan:
+        return self.planner.plan(frame)
+
+
+def build_driver(agent: str | None = None, ckpt_path: str | None = None, device: str = "cpu") -> Driver:
+    if bool(agent) == bool(ckpt_path):
+        raise ValueError("united.drive needs exactly one of ckpt_path=PATH or agent=expert|constant_velocity|"
+                         f"stationary (got agent={agent!r}, ckpt_path={ckpt_path!r})")
+    if ckpt_path:
+        return ModelDriver(ckpt_path, device)
+    return ExpertDriver() if agent == "expert" else BaselineDriver(agent)
