@@ -49,10 +49,8 @@ class ModelDriver:
 
     name, needs_images = "UniTeD", True
 
-    def __init__(self, ckpt_path: str, device: str = "cpu") -> None:
-        from united.agents.model import ModelPlanner
-
-        self.planner = ModelPlanner.from_checkpoint(ckpt_path, device)
+    def __init__(self, planner) -> None:
+        self.planner = planner
 
     def reset(self) -> None:
         self.planner.reset()
@@ -66,5 +64,7 @@ def build_driver(agent: str | None = None, ckpt_path: str | None = None, device:
         raise ValueError("united.drive needs exactly one of ckpt_path=PATH or agent=expert|constant_velocity|"
                          f"stationary (got agent={agent!r}, ckpt_path={ckpt_path!r})")
     if ckpt_path:
-        return ModelDriver(ckpt_path, device)
+        from united.agents.model import ModelPlanner
+
+        return ModelDriver(ModelPlanner.from_checkpoint(ckpt_path, device))
     return ExpertDriver() if agent == "expert" else BaselineDriver(agent)
