@@ -1,0 +1,52 @@
+"""Closed-loop baselines on the synthetic world's routes, side by side in one run: the privileged expert,
+constant velocity, stationary and (given a path) a checkpoint, with Bench2Drive's DS / SR, route completion,
+infraction penalty, infraction counts and the wall time per route.
+
+    .venv/bin/python benchmarks/bench_closed_loop.py [CKPT] [--routes 12] [--length 200] [--split val] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from united.closedloop.routes import synthetic_routes
+from united.closedloop.runner import DriveSettings, drive_routes, summary
+from united.utils.records import format_table
+
+SHOWN = ("DS", "SR", "RC", "IS", "infractions/collisions_vehicle", "infractions/collisions_pedestrian",
+         "infractions/collisions_layout", "infractions/red_light", "infractions/outside_route_lanes",
+         "infractions/route_dev", "infractions/vehicle_blocked", "infractions/route_timeout")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("ckpt", nargs="?", help="a checkpoint to drive beside the baselines")
+    p.add_argument("--routes", type=int, default=12, help="number of routes (scenes of the split)")
+    p.add_argument("--length", type=float, default=200.0, help="route length (m)")
+    p.add_argument("--split", default="val")
+    p.add_argument("--workers", type=int, default=1)
+    args = p.parse_args()
+    specs = synthetic_routes(120, 0, args.split, args.routes, args.length)
+    planners = [("expert", None), ("constant_velocity", None), ("stationary", None)]
+    planners += [("UniTeD", args.ckpt)] if args.ckpt else []
+    columns = {}
+    for name, ckpt in planners:
+        rig, size = "nuscenes6", (64, 128)
+        if ckpt:
+            from united.drive import camera_settings
+            from united.utils.checkpoint import read_checkpoint, stored_config
+
+            rig, size = camera_settings(stored_config(read_checkpoint(ckpt), ckpt))
+        start = time.perf_counter()
+        records = drive_routes(specs, DriveSettings(rig, size), agent=None if ckpt else name, ckpt_path=ckpt,
+                               workers=args.workers)
+        scores = summary(records)
+        columns[name] = {**{k.split("/")[-1]: scores[k] for k in SHOWN},
+                         "wall s / route": (time.perf_counter() - start) / len(specs)}
+    print(f"{len(specs)} routes of {args.length:.0f} m, synthetic {args.split} scenes, {args.workers} worker(s)")
+    print(format_table(columns))
+
+
+if __name__ == "__main__":
+    main()
