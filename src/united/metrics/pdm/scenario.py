@@ -103,7 +103,7 @@ def _own_centerlines(polygons: list[np.ndarray], mp) -> list[int]:
         return [-1] * len(polygons)
     lines = np.array([shapely.LineString(np.asarray(c, np.float64)[:, :2]) for c in mp.centerlines], dtype=object)
     probes = np.stack([shapely.line_interpolate_point(lines, f, normalized=True) for f in OWN_CENTERLINE_AT], 1)
-    tree = shapely.STRtree(shapely.polygons([np.asarray(p, np.float64) for p in polygons]))
+    tree = shapely.STRtree([shapely.Polygon(np.asarray(p, np.float64)) for p in polygons])  # rings differ in length
     pts, polys = tree.query(probes.reshape(-1), predicate="within")
     hits = np.zeros((len(lines) * len(OWN_CENTERLINE_AT), len(polygons)), bool)
     hits[pts, polys] = True
