@@ -10,6 +10,7 @@ import pickle
 import sqlite3
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -94,6 +95,39 @@ def test_cameras_extrinsics_intrinsics_and_order(source, scenes):
     assert valid[0, 0] and not valid[7, 0]
     lean = source.load_frame(scenes[0], 3, with_images=False)
     assert lean.cameras.images is None and lean.cameras.image_size == fx.IMAGE_HW
+
+
+
+def test_images_served_at_the_model_size_keep_the_projection(data, source, scenes):
+    """image_hw on the source (DCT-scaled decoding, intrinsics rescaled) gives the clip the ClipDataset makes by
+    resizing the stored images: same ego2img, same pixels (the fixture's images are flat grey levels)."""
+    hw = (fx.IMAGE_HW[0] // 2, fx.IMAGE_HW[1] // 2)
+    reduced = NavsimSource(str(data["root"]), split_logs={"train": "mini"}, maps_root=str(data["maps"]), image_hw=hw)
+    served, resized = (ClipDataset(s, "train", n_hist=3, n_future=8, image_hw=hw)[0] for s in (reduced, source))
+    np.testing.assert_allclose(served["ego2img"], resized["ego2img"], rtol=1e-6, atol=1e-5)
+    np.testing.assert_allclose(served["img"], resized["img"], atol=1e-5)
+    f = reduced.load_frame(reduced.scenes("train")[0], 3, with_images=False)
+    assert f.cameras.image_size == hw
+    uv, _ = project_points(np.array([[11.5, 0.0, 1.6]]), f.cameras.ego2img)  # CAM_F0's principal point, rescaled
+    np.testing.assert_allclose(uv[0, 0], (fx.K[:2, 2] + 0.5) / 2 - 0.5, atol=1e-3)
+
+
+@pytest.mark.parametrize("cache, decoded", [(32, "each frame once"), (0, "every frame of every clip")])
+def test_overlapping_clips_decode_each_frame_once(data, monkeypatch, cache, decoded):
+    """Consecutive NAVSIM windows share 3 of their 4 input frames; with the image cache each is decoded once."""
+    src = NavsimSource(str(data["root"]), split_logs={"train": "mini"}, maps_root=str(data["maps"]), image_hw=(32, 64),
+                       image_cache=cache)
+    clips = ClipDataset(src, "train", n_hist=3, n_future=8, image_hw=(32, 64))
+    calls, decode = [], cv2.imdecode
+    monkeypatch.setattr(cv2, "imdecode", lambda buf, flag: calls.append(flag) or decode(buf, flag))
+    frames = set()
+    for i in range(len(clips)):  # dataset order = stream order (what SceneStreamSampler gives one worker)
+        clips[i]
+        start = src._window(clips.windows[i][0]).start
+        frames |= set(range(start, start + NUM_HISTORY))
+    expected = len(frames) if cache else NUM_HISTORY * len(clips)
+    assert len(calls) == src.images.decodes == len(fx.CAMERAS) * expected, decoded
+    assert len(src.images._cache) <= cache
 
 
 def test_agents_classes_tracks_and_futures(source, scenes):

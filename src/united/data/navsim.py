@@ -41,9 +41,9 @@ from united.data.geometry import pose_matrix, quaternion_yaw, transform_points, 
 from united.data.nuplan_map import NuplanMap, find_gpkg
 from united.data.schema import (AGENT_CLASSES, EGO_FUTURE_STEPS, Agents, Cameras, Command, EgoState, Frame,
                                 MapData)
-from united.data.sources import (DEFAULT_BEV_RANGE, DataError, SkipCounter, SkippingSource, TrackFrame,
-                                 agent_futures, ego_future, jpeg_hw, load_pickle, read_image,
-                                 require, rigid, stable_track_id, warn_once, window_starts)
+from united.data.sources import (DEFAULT_BEV_RANGE, DataError, ImageReader, SkipCounter, SkippingSource,
+                                 TrackFrame, agent_futures, ego_future, jpeg_hw, load_pickle, require, rigid,
+                                 stable_track_id, warn_once, window_starts)
 
 CAMERAS = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
 NUM_HISTORY, NUM_FUTURE, FRAME_INTERVAL = 4, 10, 1
@@ -78,14 +78,17 @@ def read_token_list(path: str | os.PathLike) -> set[str]:
 
 class NavsimSource(SkippingSource):
     """FrameSource over OpenScene logs; ``split_logs`` maps our split names to NAVSIM data splits
-    (folders under navsim_logs/), ``split_tokens`` optionally to official token-list files."""
+    (folders under navsim_logs/), ``split_tokens`` optionally to official token-list files. Images are served at
+    ``image_hw`` (None: as stored, 1080x1920) with intrinsics to match, ``image_cache`` of them kept per process and
+    decoded on ``decode_device`` (see ``sources.ImageReader``)."""
 
     name = "navsim"
 
     def __init__(self, root: str, split_logs: dict[str, str] | None = None,
                  split_tokens: dict[str, str] | None = None, maps_root: str | None = None,
                  bev_range=DEFAULT_BEV_RANGE, skip_bad_frames: bool = False, has_route: bool = True,
-                 future_frames: int = 8):
+                 future_frames: int = 8, image_hw: tuple[int, int] | None = None, image_cache: int = 32,
+                 decode_device: str = "cpu"):
         if not 0 <= future_frames <= NUM_FUTURE:
             raise ValueError(f"NavsimSource: option future_frames must be in [0, {NUM_FUTURE}], got {future_frames}")
         self.root = Path(root)
@@ -95,6 +98,7 @@ class NavsimSource(SkippingSource):
         self.bev_range = tuple(bev_range)
         self.has_route, self.future_frames = has_route, future_frames
         self.skips = SkipCounter(self.name, skip_bad_frames)
+        self.images = ImageReader(image_hw, image_cache, decode_device)
         self._windows: dict[str, _Window] = {}
         self._log_split: dict[str, str] = {}
         self._maps: dict[str, NuplanMap] = {}
@@ -193,13 +197,14 @@ class NavsimSource(SkippingSource):
         blobs = self.root / "sensor_blobs" / self._log_split[log]
         cams = [f["cams"][c] for c in CAMERAS]
         paths = tuple(str(blobs / c["data_path"]) for c in cams)
-        images = np.stack([read_image(p, f"cams.{n}.data_path") for p, n in zip(paths, CAMERAS)]) \
+        stored = jpeg_hw(paths[0])
+        images = self.images.read(paths, tuple(f"cams.{n}.data_path" for n in CAMERAS), stored) \
             if with_images else None
-        size = images.shape[1:3] if images is not None else jpeg_hw(paths[0])
-        return Cameras(names=CAMERAS, intrinsics=np.stack([np.asarray(c["cam_intrinsic"], np.float32) for c in cams]),
+        return Cameras(names=CAMERAS,
+                       intrinsics=self.images.intrinsics(np.stack([c["cam_intrinsic"] for c in cams]), stored),
                        cam2ego=np.stack([rigid(c["sensor2lidar_rotation"], c["sensor2lidar_translation"])
                                          for c in cams]).astype(np.float32),
-                       image_size=tuple(int(s) for s in size), images=images, image_paths=paths)
+                       image_size=self.images.size(stored), images=images, image_paths=paths)
 
     def _agents(self, frames: list[dict], ego2globals: np.ndarray, i: int, log: str) -> Agents:
         boxes, vel, labels, tids = _annotations(frames[i], f"{self._log_path(log)} frame {i}")

@@ -24,9 +24,9 @@ from shapely.ops import unary_union
 
 from united.data.geometry import rotate_vectors, transform_boxes, wrap_angle
 from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Agents, Cameras, EgoState, Frame, MapData
-from united.data.sources import (DEFAULT_BEV_RANGE, DataError, SkipCounter, SkippingSource, TrackFrame,
-                                 agent_futures, command_from_future, crop_lines, ego_future, ego_motion, local_polygons,
-                                 quaternion_to_matrix, read_image, rigid, stable_track_id, warn_once)
+from united.data.sources import (DEFAULT_BEV_RANGE, DataError, ImageReader, SkipCounter, SkippingSource,
+                                 TrackFrame, agent_futures, command_from_future, crop_lines, ego_future, ego_motion,
+                                 local_polygons, quaternion_to_matrix, rigid, stable_track_id, warn_once)
 from united.metrics.detection import ATTRIBUTES, attribute_name, predicted_attributes
 
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
@@ -46,13 +46,15 @@ class NuScenesSource(SkippingSource):
     name = "nuscenes"
 
     def __init__(self, root: str, version: str = "v1.0-trainval", bev_range=DEFAULT_BEV_RANGE,
-                 skip_bad_frames: bool = False, verbose: bool = False):
+                 skip_bad_frames: bool = False, verbose: bool = False, image_hw: tuple[int, int] | None = None,
+                 image_cache: int = 32, decode_device: str = "cpu"):
         from nuscenes.nuscenes import NuScenes
         if not Path(root, version).is_dir():
             raise DataError(f"{Path(root, version)}: nuScenes version folder not found (options root, version)")
         self.root, self.version, self.bev_range = Path(root), version, tuple(bev_range)
         self.nusc = NuScenes(version=version, dataroot=str(root), verbose=verbose)
         self.skips = SkipCounter(self.name, skip_bad_frames)
+        self.images = ImageReader(image_hw, image_cache, decode_device)  # served size, cache, decoder: see its doc
         self._scene_by_name = {s["name"]: s for s in self.nusc.scene}
         self._maps: dict[str, object] = {}
 
@@ -128,10 +130,11 @@ class NuScenesSource(SkippingSource):
             cam2ego.append(g2e @ _pose(self.nusc.get("ego_pose", sd["ego_pose_token"])) @ _pose(cal))
             intrinsics.append(np.asarray(cal["camera_intrinsic"], np.float32))
         paths = tuple(str(self.root / sd["filename"]) for sd in sds)
-        images = np.stack([read_image(p, f"sample_data[{c}].filename") for p, c in zip(paths, CAMERAS)]) \
+        stored = (int(sds[0]["height"]), int(sds[0]["width"]))
+        images = self.images.read(paths, tuple(f"sample_data[{c}].filename" for c in CAMERAS), stored) \
             if with_images else None
-        return Cameras(CAMERAS, np.stack(intrinsics), np.stack(cam2ego).astype(np.float32),
-                       (int(sds[0]["height"]), int(sds[0]["width"])), images, paths)
+        return Cameras(CAMERAS, self.images.intrinsics(np.stack(intrinsics), stored),
+                       np.stack(cam2ego).astype(np.float32), self.images.size(stored), images, paths)
 
     def _annotations(self, sample: dict) -> tuple[list[dict], np.ndarray]:
         """Annotation records kept (mapped to AGENT_CLASSES) and their labels."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import pickle
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from shapely.geometry import LineString, Polygon, box
 from united.data.geometry import relative_pose, transform_points, wrap_angle
 from united.data.schema import (AGENT_FUTURE_STEPS, EGO_FUTURE_STEPS, FRAME_DT, PATH_POINTS, PATH_SPACING_M,
                                 MAP_CLASSES, SPEED_STEPS, Command, EgoFuture, SchemaError)
+from united.data.transforms import resize_matrix
 
 log = logging.getLogger(__name__)
 
@@ -86,30 +88,6 @@ def window_starts(num_frames: int, window: int, interval: int) -> list[int]:
     return [i for i in range(0, num_frames, interval) if i + window <= num_frames]
 
 
-def read_image(path: str, field: str) -> np.ndarray:
-    """(H, W, 3) uint8 RGB; DataError naming the file and the field that pointed to it."""
-    img = cv2.imread(path, cv2.IMREAD_COLOR)
-    if img is None:
-        raise DataError(f"{path}: cannot read the image of field '{field}' (missing or corrupt)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def jpeg_hw(path: str) -> tuple[int, int]:
-    """(H, W) from a JPEG's SOF marker, without decoding (frames loaded with_images=False)."""
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read(1 << 16)
-    except OSError as e:
-        raise DataError(f"{path}: cannot open image ({e})") from e
-    i = 2
-    while i + 9 < len(data) and data[i] == 0xFF:
-        marker, length = data[i + 1], int.from_bytes(data[i + 2:i + 4], "big")
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            return int.from_bytes(data[i + 5:i + 7], "big"), int.from_bytes(data[i + 7:i + 9], "big")
-        i += 2 + length
-    raise DataError(f"{path}: no JPEG frame header found")
-
-
 def quaternion_to_matrix(q_wxyz) -> np.ndarray:
     """(3, 3) rotation of a unit quaternion given as w, x, y, z."""
     w, x, y, z = np.asarray(q_wxyz, np.float64) / np.linalg.norm(q_wxyz)
@@ -126,6 +104,173 @@ def rigid(rotation: np.ndarray, translation) -> np.ndarray:
     m[:3, :3] = rotation
     m[:3, 3] = np.asarray(translation, np.float64)
     return m
+
+
+# ---------------------------------------------------------------- camera images
+
+# libjpeg's DCT scaling (scale_denom r): the image is decoded at 1/r size straight from the DCT coefficients.
+_REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+DECODE_DEVICES = ("cpu", "cuda")
+
+
+def _unreadable(path: str, field: str) -> DataError:
+    return DataError(f"{path}: cannot read the image of field '{field}' (missing or corrupt)")
+
+
+def _file_bytes(path: str, field: str) -> np.ndarray:
+    try:
+        data = np.fromfile(path, np.uint8)
+    except OSError as e:
+        raise _unreadable(path, field) from e
+    if not data.size:
+        raise _unreadable(path, field)
+    return data
+
+
+def _decode(data: np.ndarray, flag: int, path: str, field: str) -> np.ndarray:
+    """(H, W, 3) uint8 BGR, as cv2 decodes."""
+    try:
+        img = cv2.imdecode(data, flag)
+    except cv2.error as e:
+        raise _unreadable(path, field) from e
+    if img is None:
+        raise _unreadable(path, field)
+    return img
+
+
+def read_image(path: str, field: str) -> np.ndarray:
+    """(H, W, 3) uint8 RGB at the stored size; DataError naming the file and the field that pointed to it."""
+    return cv2.cvtColor(_decode(_file_bytes(path, field), cv2.IMREAD_COLOR, path, field), cv2.COLOR_BGR2RGB)
+
+
+def _sof_hw(data, path: str) -> tuple[int, int]:
+    """(H, W) from the SOF marker of JPEG bytes (bytes or a memoryview)."""
+    i = 2
+    while i + 9 < len(data) and data[i] == 0xFF:
+        marker, length = data[i + 1], int.from_bytes(data[i + 2:i + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            return int.from_bytes(data[i + 5:i + 7], "big"), int.from_bytes(data[i + 7:i + 9], "big")
+        i += 2 + length
+    raise DataError(f"{path}: no JPEG frame header found")
+
+
+def jpeg_hw(path: str) -> tuple[int, int]:
+    """(H, W) from a JPEG's SOF marker, without decoding (frames loaded with_images=False)."""
+    try:
+        with open(path, "rb") as fh:
+            return _sof_hw(fh.read(1 << 16), path)
+    except OSError as e:
+        raise DataError(f"{path}: cannot open image ({e})") from e
+
+
+def decode_scale(src_hw: tuple[int, int], dst_hw: tuple[int, int]) -> int:
+    """Largest r of 8, 4, 2 that divides both stored sides and keeps src / r >= dst, else 1.
+
+    libjpeg writes ceil(src / r) pixels; with r dividing src that is src / r exactly, and output pixel u averages
+    source pixels [r u, r u + r): its centre is source (u + 0.5) r - 0.5, cv2.resize's map, so the intrinsics of
+    the image after the following resize are resize_matrix(src, dst) @ K as for a direct resize."""
+    for r in (8, 4, 2):
+        if all(s % r == 0 and s // r >= d for s, d in zip(src_hw, dst_hw)):
+            return r
+    return 1
+
+
+class ImageReader:
+    """Camera images of a source as the model reads them: (H, W, 3) uint8 RGB at ``image_hw`` (None = stored size).
+
+    CPU: a JPEG at least twice the target on both sides is decoded at 1/2, 1/4 or 1/8 scale (``decode_scale``);
+    the resize that follows shrinks by at most 2x and is bilinear (at ratios <= 2 it reads every source pixel),
+    cv2.INTER_AREA only for larger shrinks (other formats, sides r does not divide), bilinear for enlarging.
+    ``cache`` decoded images, keyed by path and target size, are kept per process (per DataLoader worker),
+    least recently used out: clips that overlap in a stream (the next clip of a stream shares all its frames but
+    one) then decode each frame once. The cache holds ``cache`` x H x W x 3 bytes (43 MB for 64 images at 352x640).
+    ``device='cuda'``: nvJPEG decoding (torchvision.io.decode_jpeg) and an antialiased bilinear resize on the
+    GPU, same pixel map; CUDA cannot start in forked DataLoader workers, so it needs num_workers=0."""
+
+    def __init__(self, image_hw: tuple[int, int] | None = None, cache: int = 32, device: str = "cpu"):
+        if image_hw is not None and (len(image_hw) != 2 or min(image_hw) <= 0):
+            raise ValueError(f"option image_hw must be [H, W] with H, W > 0 or null, got {image_hw}")
+        if cache < 0:
+            raise ValueError(f"option image_cache must be >= 0 (images kept), got {cache}")
+        if device not in DECODE_DEVICES:
+            raise ValueError(f"option decode_device must be one of {DECODE_DEVICES}, got {device!r}")
+        if device == "cuda":
+            _require_cuda_decoder()
+        self.image_hw = tuple(int(v) for v in image_hw) if image_hw is not None else None
+        self.capacity, self.device = cache, device
+        self.decodes = 0  # images decoded (cache misses)
+        self._cache: OrderedDict[tuple, np.ndarray] = OrderedDict()
+
+    def size(self, stored_hw: tuple[int, int]) -> tuple[int, int]:
+        """(H, W) of the images returned for images stored at ``stored_hw``."""
+        return self.image_hw or tuple(int(v) for v in stored_hw)
+
+    def intrinsics(self, k: np.ndarray, stored_hw: tuple[int, int]) -> np.ndarray:
+        """(..., 3, 3) float32 intrinsics of the returned images from those of the stored ones (K' = S K)."""
+        s = resize_matrix(tuple(stored_hw), self.size(stored_hw))
+        return (s @ np.asarray(k, np.float64)).astype(np.float32)
+
+    def read(self, paths: tuple[str, ...], fields: tuple[str, ...], stored_hw: tuple[int, int]) -> np.ndarray:
+        """(V, H, W, 3) uint8 RGB; DataError naming the file and the field for an unreadable image or one whose
+        stored size is not ``stored_hw`` (its intrinsics would not fit)."""
+        return np.stack([self._image(p, f, tuple(stored_hw)) for p, f in zip(paths, fields)])
+
+    def _image(self, path: str, field: str, stored_hw: tuple[int, int]) -> np.ndarray:
+        key = (path, self.size(stored_hw))
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        img = self._load(path, field, stored_hw)
+        self.decodes += 1
+        if self.capacity:
+            self._cache[key] = img
+            if len(self._cache) > self.capacity:
+                self._cache.popitem(last=False)
+        return img
+
+    def _load(self, path: str, field: str, stored_hw: tuple[int, int]) -> np.ndarray:
+        data = _file_bytes(path, field)
+        jpeg = data[:2].tobytes() == b"\xff\xd8"
+        try:
+            hw = _sof_hw(memoryview(data), path) if jpeg else None
+        except DataError as e:
+            raise _unreadable(path, field) from e
+        if hw is not None and hw != stored_hw:
+            raise DataError(f"{path}: the image of field '{field}' is {hw[0]}x{hw[1]}, the dataset gives "
+                            f"{stored_hw[0]}x{stored_hw[1]}")
+        dst = self.size(stored_hw)
+        if self.device == "cuda" and jpeg:
+            return _decode_cuda(data, dst, path, field)
+        r = decode_scale(stored_hw, dst) if jpeg else 1
+        img = _decode(data, _REDUCED_FLAGS.get(r, cv2.IMREAD_COLOR), path, field)
+        if r == 1 and img.shape[:2] != stored_hw:
+            raise DataError(f"{path}: the image of field '{field}' is {img.shape[0]}x{img.shape[1]}, the dataset "
+                            f"gives {stored_hw[0]}x{stored_hw[1]}")
+        if img.shape[:2] != dst:
+            big = img.shape[0] > 2 * dst[0] or img.shape[1] > 2 * dst[1]
+            img = cv2.resize(img, dst[::-1], interpolation=cv2.INTER_AREA if big else cv2.INTER_LINEAR)
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _require_cuda_decoder() -> None:
+    import torch
+    from torchvision.io import decode_jpeg  # noqa: F401  (nvJPEG decoding ships with torchvision)
+    if not torch.cuda.is_available():
+        raise ValueError("option decode_device='cuda' needs a CUDA device; none is available (use 'cpu')")
+
+
+def _decode_cuda(data: np.ndarray, dst_hw: tuple[int, int], path: str, field: str) -> np.ndarray:
+    """nvJPEG decode, then (if needed) an antialiased bilinear resize on the GPU; (H, W, 3) uint8 RGB on the host."""
+    import torch
+    from torchvision.io import ImageReadMode, decode_jpeg
+    try:
+        img = decode_jpeg(torch.from_numpy(data), mode=ImageReadMode.RGB, device="cuda")  # (3, H, W)
+    except RuntimeError as e:
+        raise _unreadable(path, field) from e
+    if tuple(img.shape[1:]) != dst_hw:
+        img = torch.nn.functional.interpolate(img[None].float(), size=dst_hw, mode="bilinear", antialias=True,
+                                              align_corners=False)[0].round_().clamp_(0, 255).to(torch.uint8)
+    return img.permute(1, 2, 0).cpu().numpy()
 
 
 # ---------------------------------------------------------------- ego targets
