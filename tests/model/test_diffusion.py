@@ -49,7 +49,7 @@ def test_schedule_matches_diffusers_and_reference_table(diffusion):
     float32_schedule = DDIMScheduler(num_train_timesteps=1000, beta_schedule="scaled_linear").alphas_cumprod
     torch.testing.assert_close(diffusion.alphas_cumprod, float32_schedule.double(), atol=2e-7, rtol=0)
     abar = diffusion.alphas_cumprod
-    # model.md section 1.6 (values rounded there): sqrt(abar_8) = 0.99950, sqrt(1 - abar_10) = 0.0354
+    # scaled_linear at the truncation levels (DiffusionDrive's t = 8 start, the T = 20 schedule's 10), rounded
     assert abs(abar[8].sqrt().item() - 0.99950) < 5e-6
     assert abs((1 - abar[10]).sqrt().item() - 0.0354) < 5e-5
 
