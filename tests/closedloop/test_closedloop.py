@@ -229,3 +229,9 @@ def test_route_starts_where_the_recorded_scene_starts():
     assert np.allclose(np.diff(route.accum)[:-1], 1.0)
     with pytest.raises(ValueError, match="routes.split"):
         synthetic_routes(120, 0, "holdout", 2, 60.0)
+
+
+def test_a_stop_plan_brakes_straight():
+    """A plan that stays at the ego (stationary) brakes without steering (the official atan2(0, 0) steers right)."""
+    control = PIDController().control(np.zeros((8, 2)), 0.0, 5.0)
+    assert control.brake == 1.0 and control.throttle == 0.0 and control.steer == 0.0

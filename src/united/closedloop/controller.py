@@ -27,6 +27,7 @@ WOR_FRONT, WOR_REAR = -0.090769015, 1.4178275
 # Acceleration at full throttle and a linear drag: our choice (World on Rails' throttle fit of 0.56 m/s^2 per
 # unit throttle is too weak to reach urban speeds); with them the car coasts down at about 0.5 m/s^2 at 10 m/s.
 THROTTLE_ACCEL, DRAG = 4.0, 0.05
+MIN_AIM = 0.5  # metres: nearer aim points give no steering direction (our guard)
 
 
 class PID:
@@ -72,8 +73,9 @@ class PIDController:
     def control(self, points: np.ndarray, desired_speed: float, speed: float) -> VehicleControl:
         """``points`` (P, 2) of the plan in the current ego frame (x forward, y left)."""
         aim = self.aim(np.asarray(points, np.float64))
-        # official angle in a right / forward frame: degrees(pi/2 - atan2(forward, right)) / 90, > 0 to the right
-        angle = np.degrees(np.pi / 2 - np.arctan2(aim[0], -aim[1])) / 90
+        # official angle in a right / forward frame: degrees(pi/2 - atan2(forward, right)) / 90, > 0 to the right;
+        # a plan that stays at the ego (a stop) has no direction: the official atan2(0, 0) would steer full right
+        angle = np.degrees(np.pi / 2 - np.arctan2(aim[0], -aim[1])) / 90 if np.hypot(*aim) > MIN_AIM else 0.0
         steer = float(np.clip(self.turn_pid.step(angle), -1.0, 1.0))
         brake = desired_speed < self.brake_speed or speed / desired_speed > self.brake_ratio
         delta = float(np.clip(desired_speed - speed, 0.0, self.clip_delta))
