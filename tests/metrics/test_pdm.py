@@ -128,24 +128,16 @@ def test_lqr_bicycle_tracks_a_gentle_curve():
     assert abs(sim[-1, 3] - speed) < 0.2
 
 
-def test_tracker_starts_with_the_logged_yaw_rate_and_its_steering_angle():
+def test_initial_state_is_navsims_ego_status_state():
+    """navsim's ego_status_to_ego_state: logged velocity / acceleration, steering angle and yaw rate 0, also on an
+    arc (the tracker then starts straight, as in the official metric cache); the history has no yaw rate either."""
     speed, radius = 8.0, 30.0
-    omega = speed / radius
-    heading = omega * T
+    heading = speed / radius * T
     arc = np.stack([radius * np.sin(heading), radius * (1 - np.cos(heading)), heading], -1)
-    ego = PDMScenario.from_clip(straight_clip(ego_speed=speed, human=arc, num_history=0)).ego
-    assert ego[S.ANGULAR_VELOCITY] == pytest.approx(omega)
-    assert ego[S.STEERING_ANGLE] == pytest.approx(np.arctan(WHEEL_BASE / radius))
-    # with history (straight before t=0) the rate is the heading change over [-0.5 s, 0.5 s]
-    with_history = PDMScenario.from_clip(straight_clip(ego_speed=speed, human=arc)).ego
-    assert with_history[S.ANGULAR_VELOCITY] == pytest.approx(omega * 0.5 / 1.0)
-    assert initial_state(np.array([0.3, 0.0]), np.zeros(2), yaw_rate=1.0)[S.STEERING_ANGLE] == 0.0  # ~standing
-    # the expert on a tight arc stays on it when the tracker starts steering, not when it starts straight
-    errors = []
-    for start in (ego, initial_state(np.array([speed, 0.0]), np.zeros(2))):
-        reference = interpolate_trajectory(arc, start)
-        errors.append(np.linalg.norm(simulate(reference[None], start)[0, :, :2] - reference[:, :2], axis=-1).max())
-    assert errors[0] < 0.3 < errors[1]
+    scenario = PDMScenario.from_clip(straight_clip(ego_speed=speed, human=arc))
+    assert scenario.ego[S.VELOCITY_X] == pytest.approx(speed)
+    assert scenario.ego[[S.STEERING_ANGLE, S.ANGULAR_VELOCITY, S.ANGULAR_ACCELERATION]].tolist() == [0.0, 0.0, 0.0]
+    assert len(scenario.human_history) == 14 and not scenario.human_history[:, S.ANGULAR_VELOCITY:].any()
 
 
 def test_tracks_interpolation_and_single_observation_quirk():

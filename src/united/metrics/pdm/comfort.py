@@ -1,7 +1,9 @@
 """Comfort checks on simulated states (nuPlan bounds, navsim pdm_comfort_metrics.py).
 
-v1 smooths accelerations over the whole horizon (window n_time); v2 (history comfort) uses window 8 for
-accelerations and 15 for the jerk derivative, on accelerations moved to the vehicle centre."""
+v1 (navsim v1.1) smooths accelerations over the whole horizon (window n_time); v2 (navsim main, history comfort)
+uses window 8 for accelerations and 15 for the jerk derivative, and reads the longitudinal / lateral accelerations
+at the vehicle centre (the magnitude stays at the rear axle). Two-frame extended comfort (v2) compares features of
+the rear-axle states."""
 
 from __future__ import annotations
 
@@ -26,14 +28,15 @@ YAW_WINDOW = 5  # the official yaw-rate extractor never passes its window throug
 
 @dataclass(frozen=True)
 class Windows:
-    """Savitzky-Golay windows; None means the whole horizon (n_time)."""
+    """Savitzky-Golay windows (None: the whole horizon, n_time); ``centre``: x / y accelerations at the box centre."""
 
     accel: int | None
     jerk: int | None
+    centre: bool = False
 
 
 V1_WINDOWS = Windows(accel=None, jerk=None)
-V2_WINDOWS = Windows(accel=8, jerk=15)
+V2_WINDOWS = Windows(accel=8, jerk=15, centre=True)
 
 
 def _savgol(y: np.ndarray, window: int, poly: int, deriv: int = 0) -> np.ndarray:
@@ -41,9 +44,12 @@ def _savgol(y: np.ndarray, window: int, poly: int, deriv: int = 0) -> np.ndarray
     return savgol_filter(y, window_length=window, polyorder=poly, deriv=deriv, delta=DT, axis=-1)
 
 
-def _acceleration(states: np.ndarray, coordinate: str, window: int = 8) -> np.ndarray:
-    """(B, T, 11) -> (B, T) smoothed acceleration along 'x', 'y' or its 'magnitude'."""
+def _acceleration(states: np.ndarray, coordinate: str, window: int = 8, centre: bool = False) -> np.ndarray:
+    """(B, T, 11) -> (B, T) smoothed acceleration along 'x', 'y' (at the centre if ``centre``) or its 'magnitude'."""
     ax, ay = states[..., S.ACCELERATION_X], states[..., S.ACCELERATION_Y]
+    if centre and coordinate != "magnitude":  # navsim main _extract_ego_acceleration
+        shifted = to_center(states)
+        ax, ay = shifted[..., S.ACCELERATION_X], shifted[..., S.ACCELERATION_Y]
     acc = {"x": ax, "y": ay, "magnitude": np.hypot(ax, ay)}[coordinate]
     return np.round(_savgol(acc, window, 2), DECIMALS)
 
@@ -66,8 +72,8 @@ def comfort_checks(states: np.ndarray, windows: Windows = V1_WINDOWS) -> np.ndar
     n = states.shape[1]
     acc_w, jerk_w = windows.accel or n, windows.jerk or n
     return np.stack([
-        _within(_acceleration(states, "x", acc_w), MIN_LON_ACCEL, MAX_LON_ACCEL),
-        _within(_acceleration(states, "y", acc_w), -MAX_ABS_LAT_ACCEL, MAX_ABS_LAT_ACCEL),
+        _within(_acceleration(states, "x", acc_w, windows.centre), MIN_LON_ACCEL, MAX_LON_ACCEL),
+        _within(_acceleration(states, "y", acc_w, windows.centre), -MAX_ABS_LAT_ACCEL, MAX_ABS_LAT_ACCEL),
         _within(_jerk(states, "magnitude", jerk_w), -MAX_ABS_JERK, MAX_ABS_JERK),
         _within(_jerk(states, "x", jerk_w), -MAX_ABS_LON_JERK, MAX_ABS_LON_JERK),
         _within(_yaw_derivative(states, 2, poly=3), -MAX_ABS_YAW_ACCEL, MAX_ABS_YAW_ACCEL),
@@ -76,12 +82,12 @@ def comfort_checks(states: np.ndarray, windows: Windows = V1_WINDOWS) -> np.ndar
 
 
 def to_center(states: np.ndarray) -> np.ndarray:
-    """Rigid-body shift of the body-frame accelerations from the rear axle to the box centre."""
+    """Accelerations shifted from the rear axle to the box centre by navsim main's get_acceleration_shifted
+    (pdm_geometry_utils.py): a + d * omega^2 + d * alpha with d = (rear axle -> centre, 0), so only the longitudinal
+    component moves, by d (omega^2 + alpha) (not the rigid-body a - omega^2 d, alpha x d; kept as the official)."""
     out = states.copy()
     omega, alpha = states[..., S.ANGULAR_VELOCITY], states[..., S.ANGULAR_ACCELERATION]
-    out[..., S.ACCELERATION_X] -= omega**2 * REAR_AXLE_TO_CENTER
-    out[..., S.ACCELERATION_Y] += alpha * REAR_AXLE_TO_CENTER
-    out[..., S.VELOCITY_Y] += omega * REAR_AXLE_TO_CENTER
+    out[..., S.ACCELERATION_X] += REAR_AXLE_TO_CENTER * (omega**2 + alpha)
     return out
 
 
@@ -90,16 +96,21 @@ def two_frame_comfort(current: np.ndarray, previous: np.ndarray, delta_s: float)
     if not 0.0 < delta_s < 0.55:
         raise ValueError(f"two-frame comfort needs frames 0 < dt < 0.55 s apart, got {delta_s:.3f} s")
     k = int(round(delta_s / DT))
-    a, b = current[:, :-k], previous[:, k:]  # the same absolute times
+    return extended_comfort(current[:, :-k], previous[:, k:])  # the same absolute times
+
+
+def extended_comfort(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(B, T, 11) states of two plans over the same times -> (B,) bool: RMS feature differences within EC_BOUNDS
+    (navsim main ego_is_two_frame_extended_comfort)."""
     ok = np.ones(len(a), bool)
     for name, bound in EC_BOUNDS.items():
-        diff = _ec_feature(a, name) - _ec_feature(b, name)
+        diff = ec_features(a, name) - ec_features(b, name)
         ok &= np.sqrt((diff**2).mean(-1)) <= bound
     return ok
 
 
-def _ec_feature(states: np.ndarray, name: str) -> np.ndarray:
-    states = to_center(states)
+def ec_features(states: np.ndarray, name: str) -> np.ndarray:
+    """(B, T, 11) rear-axle states -> (B, T) EC feature (pdm_comfort_metrics.extract_features)."""
     if name == "acceleration":
         return _acceleration(states, "magnitude")
     if name == "jerk":

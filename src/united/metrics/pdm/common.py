@@ -19,7 +19,6 @@ NUM_POSES = 40  # 41 states, 0..4 s
 POSE_DT = 0.5  # agent output / log sampling [s]
 HISTORY_S = 1.5  # human past used by history comfort (v2)
 STOPPED_SPEED = 5e-2  # nuPlan is_track_stopped / stopped-ego threshold [m/s]
-MIN_STEERING_SPEED = 0.5  # below this the logged yaw rate says nothing about the steering angle [m/s]
 
 
 class StateIndex(IntEnum):
@@ -45,14 +44,10 @@ STATE_DIM = len(StateIndex)
 STATIC_CLASSES = ("traffic_cone", "barrier")
 
 
-def initial_state(velocity: np.ndarray, acceleration: np.ndarray, yaw_rate: float = 0.0) -> np.ndarray:
-    """(11,) ego state at the origin of its own rear-axle frame. The steering angle is the kinematic-bicycle one
-    that turns at `yaw_rate` (nuPlan logs the tire angle; ours derive the yaw rate from the logged poses)."""
+def initial_state(velocity: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
+    """(11,) ego state at the origin of its own rear-axle frame, as navsim's ego_status_to_ego_state builds it from a
+    NAVSIM ego status: rear-axle velocity and acceleration; tire steering angle and yaw rate 0 (not logged)."""
     s = np.zeros(STATE_DIM)
     s[StateIndex.VELOCITY_X:StateIndex.VELOCITY_Y + 1] = velocity
     s[StateIndex.ACCELERATION_X:StateIndex.ACCELERATION_Y + 1] = acceleration
-    speed = float(velocity[0])
-    if speed > MIN_STEERING_SPEED:
-        s[StateIndex.STEERING_ANGLE] = np.arctan(WHEEL_BASE * yaw_rate / speed)
-        s[StateIndex.ANGULAR_VELOCITY] = yaw_rate
     return s

@@ -16,6 +16,7 @@ import numpy as np
 import shapely
 import shapely.ops
 
+from ...data.schema import AGENT_CLASSES
 from .common import DT, EGO_LENGTH, EGO_WIDTH, NUM_POSES, STATE_DIM
 from .geometry import box_coords, ego_coords
 from .scenario import PDMScenario, Tracks
@@ -30,6 +31,11 @@ TRAJECTORY_POSES = 50  # the cache's future sampling (5 s) sets the corridor len
 OBSERVATION_RES = 2  # PDMObservation.observation_sample_res of the planner: the forecast moves every 0.2 s
 MAP_RADIUS = 100.0  # m, objects farther from the ego centre are not observed
 FORECAST_STEPS = 52  # observation indices 0 .. 51 (50 samples + resolution)
+# pdm_object_manager.py MAX_STATIC_OBJECTS / MAX_DYNAMIC_OBJECTS (nuPlan VEHICLE, PEDESTRIAN, BICYCLE), in the order
+# get_nearest_objects returns them
+OBJECT_CAPS = {"static": 50, "vehicle": 50, "pedestrian": 25, "bicycle": 10}
+_GROUP_OF_LABEL = np.array([{"pedestrian": "pedestrian", "bicycle": "bicycle", "motorcycle": "bicycle"}.get(
+    c, "vehicle") for c in AGENT_CLASSES] + ["vehicle"])  # the last entry: label -1 (unknown) counts as a vehicle
 
 
 @dataclass
@@ -46,15 +52,24 @@ class Forecast:
     collided: np.ndarray  # (M,) overlapping the ego at t=0 (red lights: only when the ego lies within)
 
 
+def observed_objects(tracks: Tracks) -> np.ndarray:
+    """Indices of the objects PDMObservation keeps at t=0, in its order: within MAP_RADIUS of the ego centre, the
+    nearest OBJECT_CAPS[group] of each group (PDMObjectManager.get_nearest_objects), static objects first."""
+    now = np.flatnonzero(np.isfinite(tracks.boxes[0, :, 0]))
+    centre = ego_coords(np.zeros(STATE_DIM))[4]
+    dist = np.hypot(*(tracks.boxes[0, now, :2] - centre).T)
+    now, dist = now[dist <= MAP_RADIUS], dist[dist <= MAP_RADIUS]
+    labels = np.full(len(tracks.tokens), -1) if tracks.labels is None else tracks.labels
+    group = np.where(tracks.is_agent[now], _GROUP_OF_LABEL[labels[now]], "static")
+    return np.concatenate([now[group == g][np.argsort(dist[group == g])][:cap] for g, cap in OBJECT_CAPS.items()]
+                          ).astype(np.int64)
+
+
 def forecast(scenario: PDMScenario) -> Forecast:
     """Constant-velocity forecast of the objects present now (PDMObservation.update with PDMObjectManager)."""
     tr = scenario.tracks
-    now = np.isfinite(tr.boxes[0, :, 0])
-    x, y, yaw, length, width = tr.boxes[0, now].T
-    centre = ego_coords(np.zeros(STATE_DIM))[4]
-    near = np.hypot(x - centre[0], y - centre[1]) <= MAP_RADIUS
-    keep = np.flatnonzero(now)[near]
-    x, y, yaw, length, width = x[near], y[near], yaw[near], length[near], width[near]
+    keep = observed_objects(tr)
+    x, y, yaw, length, width = tr.boxes[0, keep].T
     speed, is_agent = tr.speed[0, keep], tr.is_agent[keep]
     reversing = np.zeros(len(keep), bool) if tr.reversing is None else tr.reversing[keep]
     heading = np.where(reversing, yaw + np.pi, yaw)  # the forecast moves along the velocity's side of the heading
@@ -138,7 +153,8 @@ def _unroll(path: Path, fc: Forecast, v0: float, targets: np.ndarray) -> np.ndar
     for t in range(1, NUM_POSES + 1):
         if t % LEAD_UPDATE == 0:
             lead = _select_leads(path, fc, corridor, t, progress, poses[:, t - 1], lead)
-        s_star = MIN_GAP + velocity * HEADWAY + velocity * (velocity - lead[:, 1]) / (2 * np.sqrt(ACCEL_MAX * DECEL_MAX))
+        closing = velocity * (velocity - lead[:, 1]) / (2 * np.sqrt(ACCEL_MAX * DECEL_MAX))
+        s_star = MIN_GAP + velocity * HEADWAY + closing
         gap = np.maximum(lead[:, 0] - progress - lead[:, 2], MIN_GAP)
         accel = ACCEL_MAX * (1 - (velocity / targets) ** IDM_EXPONENT - (s_star / gap) ** 2)
         progress, velocity = progress + DT * velocity, velocity + DT * np.clip(accel, -DECEL_MAX, ACCEL_MAX)

@@ -10,7 +10,7 @@ import shapely
 
 from ...data.geometry import relative_pose, rotate_vectors, transform_boxes, transform_points, transform_yaw
 from ...data.schema import AGENT_CLASSES, Clip, Frame, SchemaError
-from .common import DT, HISTORY_S, POSE_DT, STATE_DIM, STATIC_CLASSES, StateIndex as S, initial_state
+from .common import DT, HISTORY_S, STATE_DIM, STATIC_CLASSES, StateIndex as S, initial_state
 from .geometry import ego_coords
 
 V1_STEPS = 51  # v1.1 observation covers 0..5 s (TTC looks 0.9 s past the 4 s horizon)
@@ -32,6 +32,7 @@ class Tracks:
     speed: np.ndarray  # (S, M) m/s; 0 for static objects
     is_agent: np.ndarray  # (M,) bool, nuPlan AGENT_TYPES
     reversing: np.ndarray | None = None  # (M,) bool, velocity against the heading at t=0 (PDM forecast flips it)
+    labels: np.ndarray | None = None  # (M,) AGENT_CLASSES index (PDM-Closed's per-class object caps)
 
     @classmethod
     def empty(cls, steps: int = V1_STEPS) -> "Tracks":
@@ -77,14 +78,13 @@ class PDMScenario:
         route_lanes = [p for p, c in zip(lanes, own) if _lane_on_route(p, c, cur.map, centerline)]
         red, active = _red_lights(frames, times, grid, centerline)
         speed_limit = _starting_lane_speed_limit(lanes, own, cur.map, centerline)
-        notes = ["ego yaw rate at t=0 from the logged poses (last history frame to the first future pose); "
-                 "steering angle from it"]
+        notes = []
         if np.isnan(speed_limit):
             notes.append("no speed limit for the starting lane: PDM-Closed targets the 15 m/s fallback")
         if times[-1] < grid[-1] - 1e-6:
             notes.append(f"tracks end at {times[-1]:.1f} s (navsim v1 caches 5 s)")
         return cls(
-            token=cur.token, ego=initial_state(cur.ego.velocity, cur.ego.acceleration, _logged_yaw_rate(clip)),
+            token=cur.token, ego=initial_state(cur.ego.velocity, cur.ego.acceleration),
             tracks=_interpolate_tracks(frames, times, grid),
             polygons={k: [np.asarray(p, np.float64) for p in v] for k, v in cur.map.polygons.items()},
             route_lanes=route_lanes, centerline=centerline,
@@ -171,6 +171,7 @@ def _interpolate_tracks(frames: list[Frame], times: np.ndarray, grid: np.ndarray
     boxes = np.full((len(grid), len(ids), 5), np.nan)
     speed = np.zeros((len(grid), len(ids)))
     is_agent, reversing = np.zeros(len(ids), bool), np.zeros(len(ids), bool)
+    labels = np.array([samples[tid][-1][1] for tid in ids], np.int64)
     for j, tid in enumerate(ids):
         rows = np.array([r for r, _ in samples[tid]], np.float64)  # (K, 8)
         is_agent[j] = not _STATIC_LABELS[samples[tid][-1][1]]
@@ -184,7 +185,7 @@ def _interpolate_tracks(frames: list[Frame], times: np.ndarray, grid: np.ndarray
             boxes[seen, j, c] = np.interp(grid[seen], rows[:, 0], rows[:, c + 1])
         speed[seen, j] = np.interp(grid[seen], rows[:, 0], rows[:, 6])
     speed[:, ~is_agent] = 0.0  # static objects do not keep a velocity
-    return Tracks([str(i) for i in ids], boxes, speed, is_agent, reversing)
+    return Tracks([str(i) for i in ids], boxes, speed, is_agent, reversing, labels)
 
 
 def _red_lights(frames: list[Frame], times: np.ndarray, grid: np.ndarray, centerline: np.ndarray
@@ -205,18 +206,6 @@ def _red_lights(frames: list[Frame], times: np.ndarray, grid: np.ndarray, center
     return polys, active.reshape(len(grid), len(polys))
 
 
-def _logged_yaw_rate(clip: Clip) -> float:
-    """Yaw rate at t=0 [rad/s]: heading change from the last history frame (or t=0) to the first logged future pose
-    (the schema logs no tire angle; nuPlan's metric cache starts the tracker from the measured one)."""
-    t_prev, yaw_prev = 0.0, 0.0
-    if clip.history:
-        prev = clip.history[-1]
-        t_prev = prev.timestamp - clip.current.timestamp
-        yaw_prev = transform_yaw(0.0, _to_current(prev, clip.current))
-    t_next, yaw_next = POSE_DT, clip.current.ego_future.poses[0, 2]  # ego_future poses are 0.5 s apart
-    return float(np.angle(np.exp(1j * (yaw_next - yaw_prev)))) / (t_next - t_prev)
-
-
 def _human_history(clip: Clip) -> np.ndarray:
     """(H, 11) logged ego states from -1.5 s at 0.1 s (``arange(start, end, 0.1)[:-1]`` as navsim)."""
     if not clip.history:
@@ -234,8 +223,5 @@ def _human_history(clip: Clip) -> np.ndarray:
     out = np.zeros((len(t), STATE_DIM))
     for c, col in enumerate(cols):
         out[:, col] = np.interp(t, knots[:, 0], knots[:, c + 1])
-    if len(t) > 1:  # yaw rate / yaw acceleration are not logged: finite differences
-        out[:, S.ANGULAR_VELOCITY] = np.gradient(out[:, S.HEADING], DT)
-        out[:, S.ANGULAR_ACCELERATION] = np.gradient(out[:, S.ANGULAR_VELOCITY], DT)
-    return out
+    return out  # yaw rate, yaw acceleration and steering 0, as ego_status_to_ego_state leaves them
 

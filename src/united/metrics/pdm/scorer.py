@@ -13,11 +13,11 @@ import numpy as np
 import shapely
 
 from ...data.geometry import wrap_angle
-from .comfort import V1_WINDOWS, V2_WINDOWS, comfort_checks, to_center, two_frame_comfort
-from .common import DT, NUM_POSES, STOPPED_SPEED, StateIndex as S
+from .comfort import V1_WINDOWS, V2_WINDOWS, comfort_checks, two_frame_comfort
+from .common import DT, NUM_POSES, STATE_DIM, STOPPED_SPEED, StateIndex as S
 from .geometry import CENTER, FRONT_LEFT, FRONT_RIGHT, OccupancyMap, box_coords, ego_coords
 from .reference import Forecast, pdm_closed_reference
-from .scenario import V1_STEPS, PDMScenario, Tracks
+from .scenario import PDMScenario, Tracks
 from .simulation import interpolate_trajectory, simulate
 
 VERSIONS = ("v1", "v2")
@@ -46,6 +46,7 @@ class PDMResult:
     ttc: float
     ep: float
     progress: float  # raw ego progress along the route centerline [m]
+    reference_progress: float  # raw progress of the simulated PDM-Closed reference (EP's normaliser) [m]
     comfort: float = float("nan")
     tlc: float = float("nan")
     lk: float = float("nan")
@@ -76,7 +77,8 @@ class _Objects:
 class World:
     """Static map layers and per-step object occupancy of one scene."""
 
-    def __init__(self, scenario: PDMScenario, tracks: Tracks, collided: frozenset[str] = frozenset()):
+    def __init__(self, scenario: PDMScenario, tracks: Tracks, collided: frozenset[str] = frozenset(),
+                 red_light_active: np.ndarray | None = None):
         layer = scenario.polygons.get
         self.collided = collided  # PDMObservation.collided_track_ids: ignored by NC and TTC from the start
         self.lanes = _polygon_map([*layer("lane", []), *layer("lane_connector", [])])
@@ -84,7 +86,8 @@ class World:
         self.intersections = _polygon_map(layer("intersection", []))
         self.route = _polygon_map(scenario.route_lanes)
         self.red_lights = _polygon_map(scenario.red_lights)
-        self.red_light_active = scenario.red_light_active  # (S, R)
+        # (S, R) which red connector is red at each step; default the logged schedule
+        self.red_light_active = scenario.red_light_active if red_light_active is None else red_light_active
         self.centerline = shapely.LineString(scenario.centerline)
         seen = np.isfinite(tracks.boxes[..., 0])
         # navsim classifies collisions with the object as first observed (unique_objects): its speed then
@@ -252,7 +255,7 @@ def _comfort(states: np.ndarray, version: str, history: np.ndarray | None) -> np
     if history is None or not len(history):  # HC is 1 without a past trajectory
         return np.ones(len(states))
     full = np.concatenate([np.broadcast_to(history, (len(states), *history.shape)), states], 1)
-    return comfort_checks(to_center(full), V2_WINDOWS).all(-1).astype(float)
+    return comfort_checks(full, V2_WINDOWS).all(-1).astype(float)
 
 
 def score_proposals(states: np.ndarray, world: World, version: str, history: np.ndarray | None = None
@@ -304,12 +307,14 @@ class PDMScorer:
     def score(self, scenario: PDMScenario, trajectory: np.ndarray,
               previous: tuple[PDMScenario, np.ndarray] | None = None) -> PDMResult:
         """Score an (8, 3) trajectory; ``previous`` = (scenario, trajectory) of the frame 0.5 s earlier (v2 EC)."""
-        tracks = scenario.tracks if self.version == "v1" else _first_steps(scenario.tracks, self.steps)
+        tracks = scenario.tracks if self.version == "v1" else _log_replay(scenario.tracks, self.steps)
         world = World(scenario, tracks)
         reference = self.reference(scenario)
         agent = interpolate_trajectory(trajectory, scenario.ego)
         sims = simulate(np.stack([reference, agent]), scenario.ego)
-        cols = {k: float(v[1]) for k, v in score_proposals(sims, world, self.version, scenario.human_history).items()}
+        scored = score_proposals(sims, world, self.version, scenario.human_history)
+        cols = {k: float(v[1]) for k, v in scored.items()}
+        cols["reference_progress"] = float(scored["progress"][0])
         if self.version == "v2":
             if self.human_filter:
                 self._filter_by_human(cols, scenario, world)
@@ -318,12 +323,14 @@ class PDMScorer:
         return PDMResult(token=scenario.token, version=self.version, notes=scenario.notes, **cols)
 
     def reference(self, scenario: PDMScenario) -> np.ndarray:
-        """(41, 11) IDM states of PDM-Closed's best proposal, ranked by the v1 score of its simulation against
-        the constant-velocity forecast (the planner's own PDMScorer)."""
+        """(41, 11) IDM states of PDM-Closed's best proposal, ranked by the planner's own PDMScorer on the simulation
+        against the constant-velocity forecast: the v1 score in v1 (navsim v1.1), in v2 navsim main's score without
+        EC (TLC, LK; HC is 1 without a past trajectory) with the red lights of t=0 held (the planner's observation)."""
 
         def rank(proposals: np.ndarray, fc: Forecast) -> np.ndarray:
-            world = World(scenario, fc.boxes, frozenset(t for t, c in zip(fc.tokens, fc.collided) if c))
-            return score_proposals(simulate(proposals, scenario.ego), world, "v1")["score"]
+            red_now = np.broadcast_to(scenario.red_light_active[:1], (fc.polygons.shape[0], len(scenario.red_lights)))
+            world = World(scenario, fc.boxes, frozenset(t for t, c in zip(fc.tokens, fc.collided) if c), red_now)
+            return score_proposals(simulate(proposals, scenario.ego), world, self.version)["score"]
 
         return pdm_closed_reference(scenario, rank)
 
@@ -346,9 +353,16 @@ class PDMScorer:
         return float(two_frame_comfort(current[None], prev, delta)[0])
 
 
-def _first_steps(tracks: Tracks, steps: int) -> Tracks:
-    """v2 caches the observation over 0..4 s only."""
-    return Tracks(tracks.tokens, tracks.boxes[:steps], tracks.speed[:steps], tracks.is_agent)
+def _log_replay(tracks: Tracks, steps: int) -> Tracks:
+    """The v2 scorer's observation (navsim main LogReplayTrafficAgents.simulate_environment): the cached 0..4 s, without
+    the objects whose box overlaps the ego at t=0 (removed from every step; nothing else counts as collided before)."""
+    now = np.flatnonzero(np.isfinite(tracks.boxes[0, :, 0]))
+    ego = shapely.Polygon(ego_coords(np.zeros(STATE_DIM))[:4])
+    overlapping = now[shapely.intersects(shapely.polygons(box_coords(*tracks.boxes[0, now].T)), ego)]
+    keep = np.setdiff1d(np.arange(len(tracks.tokens)), overlapping)
+    labels = None if tracks.labels is None else tracks.labels[keep]
+    return Tracks([tracks.tokens[k] for k in keep], tracks.boxes[:steps, keep], tracks.speed[:steps, keep],
+                  tracks.is_agent[keep], None if tracks.reversing is None else tracks.reversing[keep], labels)
 
 
 def _score_item(args: tuple) -> PDMResult:
