@@ -145,13 +145,13 @@ def main() -> None:
         t = torch.full((1,), model.diffusion.infer_start)
         results["decoder / denoising step"] = median_ms("decoder step", lambda: model.decode_pass(x, t, frame, readout),
                                                         args.warmup, args.repeats)
-        sda, box_kp = model.decoders[0].blocks[0].spatial_attn, model.decoders[0].keypoints[0]["agent"]
+        spatial = model.decoders[0].blocks[0].spatial_attn
         q = torch.randn(1, counts["agent"], model.dim)
         centres = model.anchor("agent")[None, :, :3]  # (1, Na, 3)
         boxes7 = torch.cat([centres, torch.tensor([4.5, 2.0, 1.6, 0.0]).expand(1, counts["agent"], 4)], -1)
-        kp = box_kp(boxes7, q)  # (1, Na, 7 + learnable, 3)
+        kp = spatial.keypoints["agent"](boxes7, q)  # (1, Na, 7 + learnable, 3)
         results[f"spatial attn, {counts['agent']} agent queries x {kp.shape[2]} kp"] = median_ms(
-            "spatial attn", lambda: sda(q, kp, feats, frame["ego2img"], hw), args.warmup, args.repeats)
+            "spatial attn", lambda: spatial.deform(q, [kp], frame["views"]), args.warmup, args.repeats)
         results.update(end_to_end_ms(model, current, memory, (1, 2, 5), args.warmup, args.repeats))
 
     print(f"\n| quantity | CPU ms (median of {args.repeats}) |\n|---|---|")

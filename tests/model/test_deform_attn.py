@@ -6,8 +6,14 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from united.model.deform_attn import (SpatialDeformableAttention, bilinear_gather, ms_deform_attn,
-                                      project_keypoints)
+from united.model.deform_attn import (
+    MultiViewFeatures,
+    SpatialDeformableAttention,
+    bilinear_gather,
+    camera_projection,
+    ms_deform_attn,
+    project_keypoints,
+)
 from united.model.keypoints import KeypointGenerator
 
 F_PIX, CX, CY, IMG_HW = 100.0, 64.0, 32.0, (64, 128)
@@ -65,17 +71,23 @@ def test_ms_deform_attn_rejects_wrong_shapes():
 
 
 def test_bilinear_gather_matches_grid_sample_values_and_gradients():
+    """One gather over every level and head equals grid_sample per level, weighted per head and summed."""
     torch.manual_seed(1)
-    feat = torch.randn(3, 5, 6, 9, dtype=torch.float64, requires_grad=True)  # (G, C, H, W)
+    g, c, m, shapes = 3, 6, 2, [(6, 9), (3, 5)]
+    feats = [torch.randn(g, c, h, w, dtype=torch.float64, requires_grad=True) for h, w in shapes]
     image = torch.tensor([0, 1, 2, 2, 0])
-    loc = (torch.rand(5, 2, dtype=torch.float64) * 1.1 - 0.05).requires_grad_()
-    ours = bilinear_gather(feat.permute(0, 2, 3, 1).reshape(-1, 5), (6, 9), image, loc)  # (S, C)
-    ref = torch.stack([F.grid_sample(feat[g:g + 1], 2 * loc[i].view(1, 1, 1, 2) - 1, align_corners=False)[0, :, 0, 0]
-                       for i, g in enumerate(image.tolist())])
+    loc = (torch.rand(5, 2, dtype=torch.float64) * 1.1 - 0.05).requires_grad_()  # some corners off the border
+    weights = torch.rand(5, len(shapes), m, dtype=torch.float64, requires_grad=True)
+    rows = torch.cat([f.permute(0, 2, 3, 1).reshape(-1, c) for f in feats])
+    ours = bilinear_gather(rows, tuple(shapes), (0, g * 6 * 9), image, loc, weights)  # (S, C)
+    def reference(i, gi):
+        return sum((F.grid_sample(f[gi:gi + 1], 2 * loc[i].view(1, 1, 1, 2) - 1, align_corners=False)[0, :, 0, 0]
+                    .view(m, -1) * weights[i, lvl, :, None]).flatten() for lvl, f in enumerate(feats))
+
+    ref = torch.stack([reference(i, gi) for i, gi in enumerate(image.tolist())])
     torch.testing.assert_close(ours, ref)
-    g_ours = torch.autograd.grad((ours * ours).sum(), (feat, loc))
-    g_ref = torch.autograd.grad((ref * ref).sum(), (feat, loc))
-    for a, r in zip(g_ours, g_ref):
+    inputs = (*feats, loc, weights)
+    for a, r in zip(torch.autograd.grad((ours * ours).sum(), inputs), torch.autograd.grad((ref * ref).sum(), inputs)):
         torch.testing.assert_close(a, r)
 
 
@@ -90,11 +102,15 @@ def random_features(b, v, c, shapes, seed=2):
 
 
 def dense_reference(sda, query, keypoints, feats, ego2img):
-    """The same layer through the dense Deformable-DETR core, one view at a time, invalid weights zeroed."""
+    """The same layer written densely from its definition: logits W(ReLU(q + E(p_k))) + W_c(camera_v), a softmax
+    over all V*L*K entries, invalid entries zeroed after it, then the Deformable-DETR core one view at a time."""
     b, n, c = query.shape
     v, m, k, n_lvl = ego2img.shape[1], sda.num_heads, keypoints.shape[2], sda.num_levels
     loc, valid = project_keypoints(keypoints, ego2img, IMG_HW)
-    point_logits, cam_logits = sda.attention_logits(query, keypoints, ego2img, IMG_HW)
+    point = torch.cat([keypoints / sda.position_scale, keypoints - keypoints.mean(2, keepdim=True)], -1)
+    point_logits = sda.weights_fc(torch.relu(query[:, :, None] + sda.point_embed(point))).view(b, n, k, n_lvl, m)
+    cam = (ego2img[:, :, :3] / torch.tensor([IMG_HW[1], IMG_HW[0], 1.0])[:, None]).flatten(2)  # (B, V, 12)
+    cam_logits = sda.camera_embed(cam).view(b, v, n_lvl, m)
     logits = point_logits[:, None] + cam_logits[:, :, None, None]  # (B, V, N, K, L, M)
     weights = logits.permute(0, 2, 5, 1, 3, 4).reshape(b, n, m, -1).softmax(-1)  # dense softmax over V*K*L
     weights = weights.view(b, n, m, v, k, n_lvl).permute(0, 3, 1, 4, 5, 2) * valid[..., None, None]
@@ -108,18 +124,41 @@ def dense_reference(sda, query, keypoints, feats, ego2img):
     return sda.output_proj(out)
 
 
-def test_spatial_attention_equals_dense_reference():
+def scattered_keypoints(b, n, k):
+    return torch.randn(b, n, k, 3) * torch.tensor([8.0, 8.0, 0.5]) + torch.tensor([0, 0, 1.5])
+
+
+def test_spatial_attention_equals_dense_reference_for_groups_of_keypoints():
+    """Two groups of queries (tasks) with different keypoint counts in one call: each query equals the dense
+    reference of its own group."""
     torch.manual_seed(3)
-    b, v, n, k, c = 2, 4, 6, 5, 16
+    b, v, c = 2, 4, 16
     sda = SpatialDeformableAttention(dim=c, num_heads=4, num_levels=2, num_views=v).eval()
     torch.nn.init.normal_(sda.weights_fc.weight)  # non-uniform weights so that the per-head layout matters
-    query = torch.randn(b, n, c)
-    keypoints = torch.randn(b, n, k, 3) * torch.tensor([8.0, 8.0, 0.5]) + torch.tensor([0, 0, 1.5])
+    query = torch.randn(b, 6 + 3, c)
+    keypoints = [scattered_keypoints(b, 6, 5), scattered_keypoints(b, 3, 7)]
     ego2img = rig(v).expand(b, -1, -1, -1)
     feats = random_features(b, v, c, [(8, 16), (4, 8)])
-    assert project_keypoints(keypoints, ego2img, IMG_HW)[1].any(1).float().mean() > 0.5  # most points seen
-    torch.testing.assert_close(sda(query, keypoints, feats, ego2img, IMG_HW),
-                               dense_reference(sda, query, keypoints, feats, ego2img), atol=1e-5, rtol=1e-5)
+    assert project_keypoints(keypoints[0], ego2img, IMG_HW)[1].any(1).float().mean() > 0.5  # most points seen
+    ours = sda(query, keypoints, MultiViewFeatures.build(feats, ego2img, IMG_HW))
+    want = torch.cat([dense_reference(sda, query[:, :6], keypoints[0], feats, ego2img),
+                      dense_reference(sda, query[:, 6:], keypoints[1], feats, ego2img)], 1)
+    torch.testing.assert_close(ours, want, atol=1e-5, rtol=1e-5)
+
+
+def test_views_are_prepared_once_per_frame():
+    """The camera embedding of a frame runs once however many calls (denoising steps) read the frame."""
+    torch.manual_seed(6)
+    sda = SpatialDeformableAttention(dim=8, num_heads=2, num_levels=1, num_views=2).eval()
+    calls = []
+    sda.camera_embed.register_forward_hook(lambda *_: calls.append(1))
+    views = MultiViewFeatures.build(random_features(1, 2, 8, [(4, 8)]), rig(2), IMG_HW)
+    query, kp = torch.randn(1, 3, 8), [scattered_keypoints(1, 3, 4)]
+    first = sda(query, kp, views)
+    torch.testing.assert_close(sda(query, kp, views), first)
+    assert len(calls) == 1
+    assert views.projection.dtype == torch.float32 and views.rows.shape == (2 * 4 * 8, 8)
+    torch.testing.assert_close(views.projection, camera_projection(rig(2).double(), IMG_HW))  # float64 in, float32
 
 
 def test_points_behind_camera_get_zero_weight():
@@ -137,7 +176,7 @@ def test_points_behind_camera_get_zero_weight():
     col, row = int(wrong_u / IMG_HW[1] * 32), int(wrong_v / IMG_HW[0] * 16)
     perturbed[0][..., row - 1:row + 2, col - 1:col + 2] += 5.0
     query = torch.randn(1, 1, c)
-    run = lambda kp, f: sda(query, kp, f, ego2img, IMG_HW)  # noqa: E731
+    run = lambda kp, f: sda(query, [kp], MultiViewFeatures.build(f, ego2img, IMG_HW))
     torch.testing.assert_close(run(behind, feats), run(behind, perturbed))
     torch.testing.assert_close(run(behind, feats), sda.output_proj.bias.view(1, 1, c))  # nothing gathered
     assert not torch.allclose(run(ahead, feats), run(ahead, perturbed))  # the same patch matters when visible
@@ -153,10 +192,9 @@ def test_gradients_reach_query_offsets_and_features():
     feats = [f.requires_grad_() for f in random_features(b, v, c, [(8, 16), (4, 8)])]
     boxes = torch.tensor([[[8.0, 1.0, 1.0, 4.0, 2.0, 1.6, 0.3]]]).expand(b, 5, 7)
     polylines = torch.randn(b, 5, 4, 2) * 3 + torch.tensor([8.0, 0.0])
-    ego2img = rig(v)
-    loss = (sda(query, gen("agent", boxes, query), feats, ego2img, IMG_HW).square().sum()
-            + sda(query, gen("map", polylines, query), feats, ego2img, IMG_HW).square().sum())
-    loss.backward()
+    views = MultiViewFeatures.build(feats, rig(v), IMG_HW)
+    keypoints = [gen("agent", boxes[:, :2], query[:, :2]), gen("map", polylines[:, 2:], query[:, 2:])]
+    sda(query, keypoints, views).square().sum().backward()
     params = {"query": query, "box offsets": gen.tasks["agent"].fraction_fc.weight,
               "map offsets": gen.tasks["map"].offset_fc.weight, "feature level 0": feats[0],
               "feature level 1": feats[1], "weights_fc": sda.weights_fc.weight,
@@ -168,7 +206,12 @@ def test_gradients_reach_query_offsets_and_features():
 def test_spatial_attention_rejects_bad_shapes():
     sda = SpatialDeformableAttention(dim=8, num_heads=2, num_levels=1, num_views=2)
     feats = random_features(1, 2, 8, [(4, 8)])
+    kp = [torch.zeros(1, 3, 4, 3)]
     with pytest.raises(ValueError, match="num_views=2"):
-        sda(torch.zeros(1, 3, 8), torch.zeros(1, 3, 4, 3), feats, rig(3), IMG_HW)
+        sda(torch.zeros(1, 3, 8), kp, MultiViewFeatures.build(random_features(1, 3, 8, [(4, 8)]), rig(3), IMG_HW))
     with pytest.raises(ValueError, match="feature levels"):
-        sda(torch.zeros(1, 3, 8), torch.zeros(1, 3, 4, 3), feats * 2, rig(2), IMG_HW)
+        sda(torch.zeros(1, 3, 8), kp, MultiViewFeatures.build(feats * 2, rig(2), IMG_HW))
+    with pytest.raises(ValueError, match="sum N_g = N"):
+        sda(torch.zeros(1, 4, 8), kp, MultiViewFeatures.build(feats, rig(2), IMG_HW))
+    with pytest.raises(ValueError, match="MultiViewFeatures"):
+        MultiViewFeatures.build(feats, rig(3), IMG_HW)

@@ -5,10 +5,9 @@ import math
 import pytest
 import torch
 
-from united.model.deform_attn import project_keypoints
-from united.model.keypoints import (KeypointGenerator, box_keypoints, polyline_keypoints,
-                                    waypoint_keypoints)
 from tests.model.test_deform_attn import CX, CY, F_PIX, IMG_HW, camera_ego2img
+from united.model.deform_attn import project_keypoints
+from united.model.keypoints import KeypointGenerator, box_keypoints, polyline_keypoints
 
 # A 4 x 2 x 1.6 m box 10 m ahead of the camera (camera at z = 1.5, box centre at z = 1.5).
 BOX = [10.0, 0.0, 1.5, 4.0, 2.0, 1.6]
@@ -57,11 +56,11 @@ def test_projection_marks_behind_and_outside_invalid():
     assert valid[0, 0, 0].tolist() == [True, False, False, False]  # ahead / behind / off-image / too close
 
 
-def test_polyline_and_waypoint_keypoints_layout():
+def test_polyline_keypoints_layout():
     pts = torch.tensor([[[[1.0, 2.0], [3.0, 4.0]]]])  # (1, 1, 2, 2)
     kp = polyline_keypoints(pts, [0.0, 0.5])
     torch.testing.assert_close(kp[0, 0], torch.tensor([[1.0, 2, 0], [1, 2, 0.5], [3, 4, 0], [3, 4, 0.5]]))
-    torch.testing.assert_close(waypoint_keypoints(pts, z=0.3)[0, 0], torch.tensor([[1.0, 2, 0.3], [3, 4, 0.3]]))
+    torch.testing.assert_close(polyline_keypoints(pts, [0.3])[0, 0], torch.tensor([[1.0, 2, 0.3], [3, 4, 0.3]]))
 
 
 def test_generator_shapes_and_initial_offsets():

@@ -7,6 +7,8 @@ uses `bilinear_gather`, the same sampling restricted to the valid (view, keypoin
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -43,34 +45,109 @@ def ms_deform_attn(value: torch.Tensor, spatial_shapes: torch.Tensor, sampling_l
     return out.view(b, m * d, lq).transpose(1, 2)
 
 
+def camera_projection(ego2img: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
+    """(B, V, 4, 4) ego -> pixel matrices -> (B, V, 3, 4) ego -> (u / W, v / H, 1) times depth: its rows map a
+    point to [0, 1] image locations after the division by depth, and flattened they are the pixel-free camera
+    description that the camera embedding reads (SparseDrive's normalised projection matrix)."""
+    h, w = image_hw
+    return ego2img[:, :, :3].float() / ego2img.new_tensor([w, h, 1.0], dtype=torch.float32)[:, None]
+
+
+def project(points: torch.Tensor, projection: torch.Tensor, min_depth: float = 0.1
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """points (B, P, 3) ego metres, projection (B, V, 3, 4) from `camera_projection` -> locations (B, V, P, 2) in
+    [0, 1] (x, y) and valid (B, V, P): in front of the camera by `min_depth` and inside the image. Locations of
+    points behind a camera are meaningless (their depth is replaced by 1 only to keep them finite)."""
+    cam = torch.einsum("bvij,bpj->bvpi", projection[..., :3], points) + projection[:, :, None, :, 3]  # (B,V,P,3)
+    depth = cam[..., 2:]
+    in_front = depth > min_depth
+    loc = cam[..., :2] / torch.where(in_front, depth, torch.ones_like(depth))
+    return loc, in_front[..., 0] & (loc >= 0).all(-1) & (loc <= 1).all(-1)
+
+
 def project_keypoints(keypoints: torch.Tensor, ego2img: torch.Tensor, image_hw: tuple[int, int],
                       min_depth: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
-    """keypoints (B, N, K, 3) ego metres, ego2img (B, V, 4, 4) -> locations (B, V, N, K, 2) in [0, 1] (x, y)
-    and valid (B, V, N, K): in front of the camera by `min_depth` and inside the image. Locations of points
-    behind a camera are meaningless (their depth is replaced by 1 only to keep them finite)."""
-    h, w = image_hw
-    xyz1 = torch.cat([keypoints, torch.ones_like(keypoints[..., :1])], -1)
-    cam = torch.einsum("bvij,bnkj->bvnki", ego2img.to(keypoints.dtype), xyz1)  # (B, V, N, K, 4)
-    depth = cam[..., 2]
-    in_front = depth > min_depth
-    loc = cam[..., :2] / torch.where(in_front, depth, torch.ones_like(depth))[..., None] / cam.new_tensor([w, h])
-    return loc, in_front & (loc >= 0).all(-1) & (loc <= 1).all(-1)
+    """keypoints (B, N, K, 3) ego metres, ego2img (B, V, 4, 4) -> locations (B, V, N, K, 2) in [0, 1] (x, y) and
+    valid (B, V, N, K), as `project`."""
+    n, k = keypoints.shape[1:3]
+    loc, valid = project(keypoints.flatten(1, 2), camera_projection(ego2img, image_hw), min_depth)
+    return loc.unflatten(2, (n, k)), valid.unflatten(2, (n, k))
 
 
-def bilinear_gather(rows: torch.Tensor, hw: tuple[int, int], image: torch.Tensor, loc: torch.Tensor) -> torch.Tensor:
-    """Sparse equivalent of grid_sample(align_corners=False, zeros) for S scattered samples.
+CORNERS = ((0, 0), (1, 0), (0, 1), (1, 1))  # bilinear corners as (dx, dy)
 
-    rows (G*H*W, C): G images flattened channels-last; image (S,) long index into G; loc (S, 2) in [0, 1]
-    (x, y) -> (S, C). Corners outside the image get zero weight (zero padding). The gather and the weighted
-    corner sum are one fused `embedding_bag` (several times faster than indexing + einsum on CPU)."""
-    h, w = hw
-    xy = loc * loc.new_tensor([w, h]) - 0.5  # (S, 2) pixel coordinates; pixel centres at integers
-    corner = xy.detach().floor()[:, None] + xy.new_tensor([[0, 0], [1, 0], [0, 1], [1, 1]])  # (S, 4, 2)
-    weight = (1 - (xy[:, None] - corner).abs()).prod(-1)  # (S, 4) bilinear weights; gradient to loc
+
+def bilinear_gather(rows: torch.Tensor, level_shapes: tuple[tuple[int, int], ...], level_start: tuple[int, ...],
+                    image: torch.Tensor, loc: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Weighted sum over levels of grid_sample(align_corners=False, zeros) at S scattered samples, per head.
+
+    rows (R, C): G images per level flattened channels-last, level l from row level_start[l]; image (S,) long
+    index into G; loc (S, 2) in [0, 1] (x, y); weights (S, L, M) per level and head, each head owning C / M
+    channels -> (S, C). Corners outside the image get zero weight (zero padding). Every level, corner and head of
+    a sample is one bag of a single `embedding_bag` over rows of C / M channels: one gather whose per-sample
+    weights fuse bilinear and attention weights, with no (S, L, C) intermediate."""
+    s, n_lvl, m = weights.shape
+    hw = torch.tensor(level_shapes, device=loc.device)                                  # (L, 2) (H_l, W_l)
+    h_l, w_l = hw[:, 0, None], hw[:, 1, None]                                           # (L, 1)
+    xy = loc[:, None] * hw.flip(-1).to(loc.dtype) - 0.5  # (S, L, 2) pixel coordinates; pixel centres at integers
+    corner = xy.detach().floor()[:, :, None] + xy.new_tensor(CORNERS)                   # (S, L, 4, 2)
+    bilinear = (1 - (xy[:, :, None] - corner).abs()).prod(-1)  # (S, L, 4); gradient to loc
     cx, cy = corner.long().unbind(-1)
-    inside = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
-    idx = image[:, None] * (h * w) + cy.clamp(0, h - 1) * w + cx.clamp(0, w - 1)
-    return F.embedding_bag(idx, rows, per_sample_weights=weight * inside, mode="sum")
+    inside = (cx >= 0) & (cx < w_l) & (cy >= 0) & (cy < h_l)
+    start = torch.tensor(level_start, device=loc.device)[:, None]
+    row = start + image[:, None, None] * (h_l * w_l) + cy.clamp(min=0).minimum(h_l - 1) * w_l + \
+        cx.clamp(min=0).minimum(w_l - 1)                                                 # (S, L, 4)
+    head = torch.arange(m, device=loc.device)[:, None, None]
+    idx = row[:, None] * m + head                                                        # (S, M, L, 4)
+    wgt = weights.transpose(1, 2)[..., None] * (bilinear * inside)[:, None]              # (S, M, L, 4)
+    out = F.embedding_bag(idx.view(s * m, n_lvl * 4), rows.view(-1, rows.shape[1] // m), mode="sum",
+                          per_sample_weights=wgt.reshape(s * m, n_lvl * 4))
+    return out.view(s, rows.shape[1])
+
+
+@dataclass(eq=False)
+class MultiViewFeatures:
+    """A frame's image features and cameras as the spatial attention reads them, built once per frame and reused
+    by every block and denoising step: all FPN levels as one channels-last row table (one gather serves every
+    level), the normalised projections, and each layer's camera embedding of them (memoised per frame)."""
+
+    rows: torch.Tensor                          # (sum_l B*V*H_l*W_l, C)
+    level_shapes: tuple[tuple[int, int], ...]   # (H_l, W_l)
+    level_start: tuple[int, ...]                # first row of each level
+    projection: torch.Tensor                    # (B, V, 3, 4), `camera_projection`
+    _camera_embeddings: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def build(cls, features: list[torch.Tensor], ego2img: torch.Tensor, image_hw: tuple[int, int]
+              ) -> MultiViewFeatures:
+        """features [(B*V, C, H_l, W_l)] finest first, ego2img (B, V, 4, 4) ego -> pixel, image_hw (H, W)."""
+        b, v = ego2img.shape[:2]
+        if ego2img.shape[2:] != (4, 4) or any(f.dim() != 4 or f.shape[0] != b * v for f in features):
+            raise ValueError(f"MultiViewFeatures: ego2img must be (B, V, 4, 4) and every feature level (B*V, C, H, W), "
+                             f"got {tuple(ego2img.shape)} and {[tuple(f.shape) for f in features]}")
+        shapes = tuple((f.shape[-2], f.shape[-1]) for f in features)
+        sizes = [b * v * h * w for h, w in shapes]
+        rows = torch.cat([f.permute(0, 2, 3, 1).reshape(n, -1) for f, n in zip(features, sizes)])
+        starts = tuple(int(s) for s in torch.tensor([0] + sizes[:-1]).cumsum(0))
+        return cls(rows, shapes, starts, camera_projection(ego2img, image_hw))
+
+    @property
+    def batch(self) -> int:
+        return self.projection.shape[0]
+
+    @property
+    def num_views(self) -> int:
+        return self.projection.shape[1]
+
+    @property
+    def dim(self) -> int:
+        return self.rows.shape[1]
+
+    def camera_embedding(self, embed: nn.Module) -> torch.Tensor:
+        """embed((B, V, 12) cameras), computed on the first call per module and reused for this frame."""
+        if embed not in self._camera_embeddings:
+            self._camera_embeddings[embed] = embed(self.projection.flatten(2).to(self.rows.dtype))
+        return self._camera_embeddings[embed]
 
 
 class SpatialDeformableAttention(nn.Module):
@@ -83,10 +160,10 @@ class SpatialDeformableAttention(nn.Module):
     invalid ones (behind the camera / outside the image) are zeroed *after* the softmax, without
     renormalising, as in SparseDrive: a query seen by few keypoints gets a smaller update and a query seen by
     none gets exactly zero instead of NaN. Only valid (view, keypoint) samples are gathered (a keypoint is
-    usually inside 1-2 of the V views), which is exact and several times cheaper than dense grid_sample;
-    features in channels_last memory format (as ImageBackbone returns them) avoid a per-call layout copy.
-    There is no value projection (the FPN output already is one, as in SparseDrive); the caller adds the
-    residual."""
+    usually inside 1-2 of the V views), which is exact and several times cheaper than dense grid_sample; the
+    keypoints of all tasks go through one call, and the samples are sorted by their finest-level pixel so that
+    the gather walks the feature table in memory order. There is no value projection (the FPN output already is
+    one, as in SparseDrive); the caller adds the residual."""
 
     def __init__(self, dim: int = 256, num_heads: int = 8, num_levels: int = 4, num_views: int = 6,
                  dropout: float = 0.1, position_scale: float = 50.0, min_depth: float = 0.1):
@@ -103,52 +180,63 @@ class SpatialDeformableAttention(nn.Module):
         nn.init.zeros_(self.weights_fc.weight)  # uniform weights at init (Deformable-DETR)
         nn.init.zeros_(self.weights_fc.bias)
 
-    def forward(self, query: torch.Tensor, keypoints: torch.Tensor, features: list[torch.Tensor],
-                ego2img: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
-        """query (B, N, C), keypoints (B, N, K, 3) ego metres, features [(B*V, C, H_l, W_l)],
-        ego2img (B, V, 4, 4), image_hw (H, W) -> (B, N, C)."""
-        self._check(query, keypoints, features, ego2img)
+    def forward(self, query: torch.Tensor, keypoints: list[torch.Tensor], views: MultiViewFeatures) -> torch.Tensor:
+        """query (B, N, C); keypoints: per consecutive group of queries (a task) (B, N_g, K_g, 3) ego metres with
+        sum N_g = N; views: the frame's MultiViewFeatures -> (B, N, C)."""
+        self._check(query, keypoints, views)
         b, n, c = query.shape
-        v, m = self.num_views, self.num_heads
-        loc, valid = project_keypoints(keypoints, ego2img, image_hw, self.min_depth)  # (B,V,N,K,2), (B,V,N,K)
-        point_logits, cam_logits = self.attention_logits(query, keypoints, ego2img, image_hw)
-        bi, vi, ni, ki = valid.nonzero(as_tuple=True)  # the S valid samples
-        # softmax over V*L*K per head without the dense (B, V, N, K, L, M) tensor: the logits are a sum of a
-        # point term and a camera term, so the normaliser factorises: log Z = logsumexp_l(lse_k(a) + lse_v(c)).
-        log_z = (point_logits.logsumexp(2) + cam_logits.logsumexp(1)[:, None]).logsumexp(2)  # (B, N, M)
-        sample_w = (point_logits[bi, ni, ki] + cam_logits[bi, vi] - log_z[bi, ni][:, None]).exp()  # (S, L, M)
-        sample_loc = loc[bi, vi, ni, ki]  # (S, 2)
-        image = bi * v + vi
-        gathered = 0
-        for lvl, f in enumerate(features):
-            rows = f.permute(0, 2, 3, 1).reshape(-1, c)  # (B*V*H*W, C); free for channels_last
-            feat = bilinear_gather(rows, tuple(f.shape[-2:]), image, sample_loc).view(-1, m, c // m)
-            gathered = gathered + feat * sample_w[:, lvl, :, None]  # (S, M, D); heads own channel groups
-        out = query.new_zeros(b * n, c).index_add_(0, bi * n + ni, gathered.reshape(-1, c))  # sum views, keypoints
+        v, m, n_lvl = views.num_views, self.num_heads, self.num_levels
+        points = torch.cat([k.flatten(1, 2) for k in keypoints], 1)                     # (B, P, 3)
+        per_query = torch.cat([torch.full((k.shape[1],), k.shape[2], device=query.device) for k in keypoints])
+        owner = torch.arange(n, device=query.device).repeat_interleave(per_query)        # (P,) query of each point
+        point_logits, log_z = self.point_logits(query, keypoints, owner, views)         # (B, P, L, M), (B, N, M)
+        loc, valid = project(points, views.projection, self.min_depth)                  # (B, V, P, 2), (B, V, P)
+        bi, vi, pi = valid.nonzero(as_tuple=True)                                       # the S valid samples
+        image, sample_loc = bi * v + vi, loc[bi, vi, pi]
+        order = self._memory_order(image, sample_loc, views.level_shapes[0])
+        bi, vi, pi, image, sample_loc = bi[order], vi[order], pi[order], image[order], sample_loc[order]
+        query_row = bi * n + owner[pi]
+        cam_logits = views.camera_embedding(self.camera_embed).view(b, v, n_lvl, m)
+        sample_w = (point_logits[bi, pi] + cam_logits[bi, vi] - log_z.view(b * n, 1, m)[query_row]).exp()  # (S,L,M)
+        gathered = bilinear_gather(views.rows, views.level_shapes, views.level_start, image, sample_loc, sample_w)
+        out = query.new_zeros(b * n, c).index_add_(0, query_row, gathered)  # sum views and keypoints per query
         return self.dropout(self.output_proj(out.view(b, n, c)))
 
-    def attention_logits(self, query, keypoints, ego2img, image_hw) -> tuple[torch.Tensor, torch.Tensor]:
-        """-> point logits (B, N, K, L, M) and camera logits (B, V, L, M); the attention weight of
-        (view v, level l, keypoint k) for head m is softmax over all V*L*K of their sum."""
-        b, n, k, _ = keypoints.shape
-        v, m, n_lvl = ego2img.shape[1], self.num_heads, self.num_levels
-        centroid = keypoints.mean(2, keepdim=True)
-        point = torch.cat([keypoints / self.position_scale, keypoints - centroid], -1)  # (B, N, K, 6)
-        point_logits = self.weights_fc(torch.relu(query[:, :, None] + self.point_embed(point)))  # (B, N, K, L*M)
-        h, w = image_hw
-        cam = (ego2img[:, :, :3] / ego2img.new_tensor([w, h, 1.0])[:, None]).flatten(2)  # (B, V, 12) pixel-free
-        cam_logits = self.camera_embed(cam.to(query.dtype))  # (B, V, L*M)
-        return point_logits.view(b, n, k, n_lvl, m), cam_logits.view(b, v, n_lvl, m)
+    def point_logits(self, query, keypoints, owner, views) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> point logits (B, P, L, M) of every keypoint and the softmax normaliser log Z (B, N, M) over all
+        V*L*K (view, level, keypoint) entries of each query. The logits are a sum of a point term and a camera
+        term, so log Z = logsumexp_l(lse_k(point) + lse_v(camera)) without the dense (B, V, N, K, L, M) tensor."""
+        b = query.shape[0]
+        n_lvl, m = self.num_levels, self.num_heads
+        point = torch.cat([torch.cat([k / self.position_scale, k - k.mean(2, keepdim=True)], -1).flatten(1, 2)
+                           for k in keypoints], 1)                                       # (B, P, 6)
+        hidden = self.point_embed(point)
+        hidden += query[:, owner]
+        logits = self.weights_fc(hidden.relu_()).view(b, -1, n_lvl, m)                   # (B, P, L, M)
+        per_group = logits.split([k.shape[1] * k.shape[2] for k in keypoints], 1)
+        point_lse = torch.cat([g.unflatten(1, k.shape[1:3]).logsumexp(2) for g, k in zip(per_group, keypoints)], 1)
+        cam_lse = views.camera_embedding(self.camera_embed).view(b, -1, n_lvl, m).logsumexp(1)  # (B, L, M)
+        return logits, (point_lse + cam_lse[:, None]).logsumexp(2)
 
-    def _check(self, query, keypoints, features, ego2img) -> None:
+    @staticmethod
+    def _memory_order(image: torch.Tensor, loc: torch.Tensor, finest_hw: tuple[int, int]) -> torch.Tensor:
+        """Permutation of the samples by image and finest-level pixel (row-major): neighbouring samples then read
+        neighbouring feature rows."""
+        h, w = finest_hw
+        pixel = (loc.detach() * loc.new_tensor([w, h])).long().clamp(min=0)
+        return (image * (h * w) + pixel[:, 1].clamp(max=h - 1) * w + pixel[:, 0].clamp(max=w - 1)).argsort()
+
+    def _check(self, query, keypoints, views: MultiViewFeatures) -> None:
         b, n, c = query.shape
-        v = self.num_views
-        if c != self.dim or keypoints.shape[:2] != (b, n) or keypoints.shape[-1] != 3:
-            raise ValueError(f"SpatialDeformableAttention: query {tuple(query.shape)} (dim {self.dim}) and "
-                             f"keypoints {tuple(keypoints.shape)} must be (B, N, C) and (B, N, K, 3)")
-        if ego2img.shape != (b, v, 4, 4):
-            raise ValueError(f"SpatialDeformableAttention: ego2img must be (B={b}, num_views={v}, 4, 4), "
-                             f"got {tuple(ego2img.shape)}")
-        if len(features) != self.num_levels or any(f.shape[:2] != (b * v, c) for f in features):
+        if c != self.dim or any(k.dim() != 4 or k.shape[0] != b or k.shape[-1] != 3 for k in keypoints) \
+                or sum(k.shape[1] for k in keypoints) != n:
+            raise ValueError(f"SpatialDeformableAttention: query {tuple(query.shape)} (dim {self.dim}) and keypoints "
+                             f"{[tuple(k.shape) for k in keypoints]} must be (B, N, C) and groups (B, N_g, K_g, 3) "
+                             f"with sum N_g = N")
+        if (views.batch, views.num_views) != (b, self.num_views):
+            raise ValueError(f"SpatialDeformableAttention: ego2img must be (B={b}, num_views={self.num_views}, 4, 4), "
+                             f"got (B={views.batch}, {views.num_views} views)")
+        if len(views.level_shapes) != self.num_levels or views.dim != c:
             raise ValueError(f"SpatialDeformableAttention: need {self.num_levels} feature levels of shape "
-                             f"(B*V={b * v}, C={c}, H, W), got {[tuple(f.shape) for f in features]}")
+                             f"(B*V={b * self.num_views}, C={c}, H, W), got {len(views.level_shapes)} levels of "
+                             f"C={views.dim}")

@@ -43,11 +43,6 @@ def polyline_keypoints(points: torch.Tensor, heights: Sequence[float] | torch.Te
     return lifted.flatten(-3, -2)
 
 
-def waypoint_keypoints(points: torch.Tensor, z: float = 0.0) -> torch.Tensor:
-    """points (B, N, P, 2) -> (B, N, P, 3) at height z."""
-    return polyline_keypoints(points, [z])
-
-
 class PolylineKeypoints(nn.Module):
     """Keypoints of a polyline query: each of the P points plus `num_offsets` learned 2-D offsets
     (tanh-bounded by `max_offset` metres so they stay local), lifted to `heights` -> (B, N, P*(1+O)*H, 3)."""
@@ -68,7 +63,8 @@ class PolylineKeypoints(nn.Module):
     def forward(self, points: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
         """points (B, N, P, 2), query (B, N, C) -> (B, N, K, 3)."""
         if points.shape[-2:] != (self.num_points, 2):
-            raise ValueError(f"PolylineKeypoints: points must be (B, N, {self.num_points}, 2), got {tuple(points.shape)}")
+            raise ValueError(f"PolylineKeypoints: points must be (B, N, {self.num_points}, 2), "
+                             f"got {tuple(points.shape)}")
         xy = points[..., None, :]  # (B, N, P, 1, 2)
         if self.offset_fc is not None:
             offsets = self.max_offset * torch.tanh(self.offset_fc(query))  # (B, N, P*O*2)

@@ -28,7 +28,8 @@ from torch import nn
 from united.anchors import load_anchor
 from united.model.backbone import ImageBackbone
 from united.model.blocks import Tokens, mlp
-from united.model.decoder import NORMALIZER_TASK, PERCEPTION_TASKS, UnifiedDiffusionDecoder
+from united.model.decoder import NORMALIZER_TASK, PERCEPTION_TASKS, DecoderInputs, UnifiedDiffusionDecoder
+from united.model.deform_attn import MultiViewFeatures
 from united.model.diffusion import TruncatedDiffusion
 from united.model.embedding import TimestepEmbedder
 from united.model.losses import UniTeDCriterion
@@ -235,8 +236,8 @@ class UniTeD(nn.Module):
             anchors = {k: self.decode(k, x[k]) for k in dec.tasks}
             refs = ({k: self.decode(k, self.prior(k)).expand_as(anchors[k]) for k in dec.tasks}
                     if self.refine_from == "anchor" else None)
-            outs, final = dec(anchors, cond, frame["features"], frame["ego2img"], self.image_hw, extra,
-                              self.history_of(memory, readout, seen), context, refs)
+            history = self.history_of(memory, readout, seen)
+            outs, final = dec(DecoderInputs(anchors, cond, frame["views"], extra, history, context, refs))
             blocks = outs if blocks is None else [{**a, **b} for a, b in zip(blocks, outs)]
             sizes = [x[k].shape[1] for k in dec.tasks]
             tokens.update(zip(dec.tasks, final.feat.split(sizes, dim=1)))
@@ -258,10 +259,10 @@ class UniTeD(nn.Module):
         bank.push({k: tokens[k] for k in self.tasks}, {k: last[k]["anchor"] for k in self.tasks},
                   {k: self.scores(k, last) for k in self.tasks}, t, timestamp, ego2global)
 
-    @staticmethod
-    def frame_inputs(batch: dict, features, k: int) -> dict:
-        return {"features": features, "ego2img": batch["ego2img"][:, k], "command": batch["command"],
-                "ego_status": batch["ego_status"]}
+    def frame_inputs(self, batch: dict, features, k: int) -> dict:
+        """Frame k's decoder inputs; its MultiViewFeatures are built here once and serve every denoising step."""
+        return {"views": MultiViewFeatures.build(features, batch["ego2img"][:, k], self.image_hw),
+                "command": batch["command"], "ego_status": batch["ego_status"]}
 
     def sample_t(self, B: int, device) -> torch.Tensor:
         if not any(self.diffused(k) for k in self.tasks):
