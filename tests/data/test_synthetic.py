@@ -4,17 +4,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shapely.geometry import Polygon
+from shapely.geometry import Point, Polygon
+from shapely.ops import unary_union
 
 from united.data.geometry import box_polygon_xy, pose_matrix, project_points, relative_pose, transform_points
-from united.data.schema import SchemaError
+from united.data.schema import Clip, SchemaError
 from united.data.synthetic import EgoControl, SyntheticSource, World, rig_cameras, simulate
 from united.data.synthetic.__main__ import main
 from united.data.synthetic.groundtruth import Ranges, SceneGroundTruth
 from united.data.synthetic.render import CLASS_COLOURS, SceneRenderer, clip_near
 from united.data.synthetic.show import show_frame
-from united.data.synthetic.storage import _write_npz, make_splits
+from united.data.synthetic.storage import _write_npz, make_splits, scene_seeds
 from united.data.synthetic.world import Snapshot
+from united.metrics.pdm import PDMScenario
 
 TINY = ["--scenes", "3", "--frames", "4", "--image-size", "16", "32"]
 
@@ -101,11 +103,12 @@ def test_everything_is_cropped_to_its_range(scene):
     _, _, frames = scene
     r = Ranges()
     for f in frames:
-        pts = np.concatenate(f.map.lines + f.map.centerlines)
+        pts = np.concatenate(f.map.lines)
         assert (pts[:, 0] >= r.map[0] - 1e-3).all() and (pts[:, 0] <= r.map[1] + 1e-3).all()
         assert (np.abs(pts[:, 1]) <= r.map[3] + 1e-3).all()
         assert (np.abs(f.agents.boxes[:, :2]) <= r.agents[1]).all()
-        polys = np.concatenate([p for v in f.map.polygons.values() for p in v] + [f.map.route[:, :2]])
+        polys = np.concatenate([p for v in f.map.polygons.values() for p in v] + [f.map.route[:, :2]]
+                               + f.map.centerlines)
         assert (np.abs(polys) <= r.planning[1] + 1e-3).all()
     assert sum(len(f.map.polygons["drivable_area"]) for f in frames) > 0
 
@@ -265,3 +268,94 @@ def test_overwrite_never_deletes_what_is_not_a_world(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     main(["--out", str(tmp_path / "empty"), *TINY])  # an empty directory is fine
     assert (tmp_path / "empty" / "meta.json").is_file()
+
+
+def test_roadblocks_group_lanes_as_nuplan_lane_groups_and_roads_have_speed_limits():
+    limits = set()
+    for seed in range(4):
+        net = World(seed).network
+        blocks = [{net.lanes[i].roadblock for i in ids} for r in net.roads for ids in (r.forward, r.backward)]
+        assert all(len(b) == 1 for b in blocks)  # one road, one direction: one roadblock
+        road_blocks = [b.pop() for b in blocks]
+        assert len(set(road_blocks)) == len(road_blocks)  # ...of its own
+        for r in net.roads:
+            assert r.speed_limit in net.config.speed_limits
+            assert all(net.lanes[i].speed_limit == r.speed_limit for i in r.forward + r.backward)
+        movements: dict[tuple, set] = {}
+        for lane in net.lanes.values():
+            if lane.connector:  # one roadblock connector per movement, none shared with a road
+                src = next(i for i in net.lanes if lane.id in net.lanes[i].successors)
+                dst = lane.successors[0]
+                movements.setdefault((net.lanes[src].roadblock, net.lanes[dst].roadblock), set()).add(lane.roadblock)
+                assert lane.roadblock not in road_blocks
+                assert lane.speed_limit == min(net.lanes[src].speed_limit, net.lanes[dst].speed_limit)
+        assert movements and all(len(b) == 1 for b in movements.values())
+        assert len({b for v in movements.values() for b in v}) == len(movements)
+        limits |= {r.speed_limit for r in net.roads}
+    assert len(limits) > 1  # drawn per road
+
+
+def test_traffic_and_expert_keep_to_the_speed_limits():
+    over, ego_share = [], []
+    for seed in (0, 1, 2):
+        world = World(seed)
+        fleet = world.fleet
+        for _ in range(150):
+            world.step()
+            limit = np.array([p.v_limit[min(int(s), len(p.v_limit) - 1)] for p, s in zip(fleet.paths, fleet.s)])
+            over.append(float((fleet.v / limit).max()))
+            ego_share.append(fleet.v[0] / limit[0])
+    assert max(over) <= 1.02  # agents and ego within the limit of the lane they are on
+    assert max(ego_share) > 0.9  # ...and the expert drives up to it where the road is free
+
+
+def test_stored_frames_carry_roadblocks_speed_limits_and_route_roadblocks(dataset):
+    src = SyntheticSource(dataset)
+    scene = src.scenes("train")[0]
+    world = World(scene_seeds(3, int(scene.split("_")[1]))[0])
+    gt = SceneGroundTruth(world, simulate(world, 4), scene, Ranges())
+    for i in range(src.num_frames(scene)):
+        stored, made = src.load_frame(scene, i, with_images=False).map, gt.frame(i, rig_cameras("nuscenes6", (16, 32))).map
+        assert len(stored.centerline_roadblock_ids) == len(stored.centerline_speed_limits) == len(stored.centerlines) > 0
+        for key in ("centerline_ids", "centerline_roadblock_ids", "centerline_speed_limits", "route_roadblock_ids",
+                    "route_lane_ids"):
+            np.testing.assert_array_equal(getattr(stored, key), getattr(made, key))
+        lanes = world.network.lanes
+        assert stored.route_roadblock_ids.tolist() == list(dict.fromkeys(lanes[i].roadblock for i in world.network.route))
+        on_route = set(stored.route_roadblock_ids.tolist())
+        assert set(stored.route_lane_ids.tolist()) == {i for i in stored.centerline_ids.tolist()
+                                                       if lanes[i].roadblock in on_route}
+
+
+def _clip_on_a_multilane_road(seed: int) -> tuple[World, Clip, int]:
+    """A clip whose current ego lane is a road lane (not a junction connector) of a road with >= 2 lanes a side,
+    and the index of that lane on its road (0 = inner)."""
+    world = World(seed)
+    snaps = simulate(world, 20)
+    gt = SceneGroundTruth(world, snaps, "s", Ranges())
+    net, cams = world.network, rig_cameras("nuscenes6", (16, 32))
+    assert net.lanes_per_direction >= 2
+    starts = np.cumsum([0.0] + [net.lanes[i].length for i in net.route])
+    for k in range(3, 12):
+        lane = net.route[int(np.searchsorted(starts, snaps[k].ego_route_s, side="right")) - 1]
+        road = next((r for r in net.roads if lane in r.forward), None)
+        if road is not None:
+            frames = [gt.frame(i, cams) for i in range(k - 3, k + 9)]
+            return world, Clip(frames[:3], frames[3], frames[4:]), lane
+    raise AssertionError(f"seed {seed}: the ego is in junctions throughout")
+
+
+def test_pdm_scenario_of_a_synthetic_clip_has_the_speed_limit_and_route_lanes_by_roadblock():
+    for seed in (1, 3):
+        world, clip, lane = _clip_on_a_multilane_road(seed)
+        net = world.network
+        road = next(r for r in net.roads if lane in r.forward)
+        e, w = road.forward.index(lane), net.lane_width
+        scenario = PDMScenario.from_clip(clip)
+        assert scenario.speed_limit == pytest.approx(net.lanes[lane].speed_limit, abs=1e-4)
+        route = unary_union([Polygon(p) for p in scenario.route_lanes])
+        neighbour = Point(0.0, w if e > 0 else -w)  # the next lane in the ego's direction (inner lanes are left)
+        oncoming = Point(0.0, (e + 1) * w)  # the first lane beyond the centre line
+        assert route.contains(Point(0.0, 0.0)) and route.contains(neighbour) and not route.contains(oncoming)
+        lanes = unary_union([Polygon(p) for p in clip.current.map.polygons["lane"]])
+        assert lanes.contains(oncoming)

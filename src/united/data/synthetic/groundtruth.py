@@ -19,9 +19,11 @@ Range = tuple[float, float, float, float]  # x_min, x_max, y_min, y_max in the e
 
 @dataclass(frozen=True)
 class Ranges:
-    map: Range = (-30.0, 30.0, -15.0, 15.0)  # vector map lines and centerlines
+    map: Range = (-30.0, 30.0, -15.0, 15.0)  # vector map lines (the map task's targets)
     agents: Range = (-50.0, 50.0, -50.0, 50.0)  # perception range (agent centres)
-    planning: Range = (-60.0, 60.0, -60.0, 60.0)  # polygons and route, for the planning metrics
+    # polygons, centerlines and route, for the planning metrics (each lane polygon keeps its centerline, as the
+    # NAVSIM loader queries both over one region)
+    planning: Range = (-60.0, 60.0, -60.0, 60.0)
     command_lookahead: float = 20.0  # NAVSIM: route point 20 m ahead, +-2 m lateral threshold
     command_lateral: float = 2.0
 
@@ -83,7 +85,7 @@ class SceneGroundTruth:
         self.net: RoadNetwork = world.network
         self.snaps, self.scene, self.ranges = snaps, scene, ranges
         self.route_points, self.route_s = world.route_points, world.route_s
-        self.route_lane_start = np.cumsum([0.0] + [self.net.lanes[i].length for i in self.net.route])
+        self.route_blocks = list(dict.fromkeys(self.net.lanes[i].roadblock for i in self.net.route))
         half = self.net.lanes_per_direction * self.net.lane_width
         self.lane_polys = {i: pl.strip_polygon(lane.points, lane.width / 2, lane.width / 2)
                            for i, lane in self.net.lanes.items()}
@@ -160,11 +162,11 @@ class SceneGroundTruth:
         clipped = _clip_lines([transform_points(line, to_ego) for line, _ in near_lines], r_map)
         lines = [part for parts in clipped for part in parts]
         labels = [label for (_, label), parts in zip(near_lines, clipped) for _ in parts]
-        map_lanes = _nearby(lanes, [_bounds(lane.points) for lane in lanes], ego_xy, r_map)
-        clipped = _clip_lines([transform_points(lane.points, to_ego) for lane in map_lanes], r_map)
+        clipped = _clip_lines([transform_points(lane.points, to_ego) for lane in lanes], r_plan)
         # a lane cut into several pieces by the crop keeps its longest one
         centerlines = [max(parts, key=lambda p: pl.cumulative_length(p)[-1]) for parts in clipped if parts]
-        ids = [lane.id for lane, parts in zip(map_lanes, clipped) if parts]
+        kept = [lane for lane, parts in zip(lanes, clipped) if parts]
+        ids = [lane.id for lane in kept]
         present = set(ids)
         successors = {i: [s for s in self.net.lanes[i].successors if s in present] for i in ids}
         polygons = {layer: [] for layer in POLYGON_LAYERS}
@@ -178,17 +180,18 @@ class SceneGroundTruth:
             polygons["lane_connector" if lane.connector else "lane"] += parts
             if lane.id in red:
                 polygons["red_light"] += parts
-        route, route_ids = self._route(snap, to_ego)
+        # as the NAVSIM loader: the route's roadblocks in order, on route = every lane of one of them
+        on_route = [lane.id for lane in kept if lane.roadblock in self.route_blocks]
         return MapData(lines, np.asarray(labels, np.int64), centerlines, np.asarray(ids, np.int64), successors,
-                       polygons, route, route_ids)
+                       polygons, self._route(snap, to_ego), np.asarray(sorted(on_route), np.int64),
+                       centerline_roadblock_ids=np.asarray([lane.roadblock for lane in kept], np.int64),
+                       centerline_speed_limits=np.asarray([lane.speed_limit for lane in kept], np.float32),
+                       route_roadblock_ids=np.asarray(self.route_blocks, np.int64))
 
-    def _route(self, snap: Snapshot, to_ego: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _route(self, snap: Snapshot, to_ego: np.ndarray) -> np.ndarray:
         reach = max(abs(v) for v in self.ranges.planning)
         s = np.arange(max(0.0, snap.ego_route_s - reach), min(self.route_s[-1], snap.ego_route_s + reach), 1.0)
         pose = pl.pose_at(self.route_points, self.route_s, s)
         xy = transform_points(pose[:, :2], to_ego)
         keep = _inside(xy, self.ranges.planning)
-        route = np.concatenate([xy, wrap_angle(pose[:, 2:3] - snap.ego_pose[2])], 1)[keep]
-        k = np.searchsorted(self.route_lane_start, s[keep], side="right") - 1
-        lane_ids = np.asarray(self.net.route, np.int64)[np.unique(np.clip(k, 0, len(self.net.route) - 1))]
-        return route.astype(np.float32), lane_ids
+        return np.concatenate([xy, wrap_angle(pose[:, 2:3] - snap.ego_pose[2])], 1)[keep].astype(np.float32)

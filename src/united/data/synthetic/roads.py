@@ -1,7 +1,9 @@
 """Procedural road network: a corridor of straight/curved roads and 4-way/T intersections.
 
 The ego route is the corridor; every intersection gets stub roads on the arms the route does not take,
-so the map looks like a network. Roads are two-way with ``n`` lanes per direction (inner lane first).
+so the map looks like a network. Roads are two-way with ``n`` lanes per direction (inner lane first) and a speed
+limit each. Lanes are grouped into roadblocks as nuPlan's lane groups are: the lanes of one road in one direction
+form one roadblock, and the connectors of one junction movement (inbound arm -> exit arm) one roadblock connector.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ class RoadConfig:
     route_length: float = 320.0  # corridor length the ego can drive (m)
     lanes_per_direction: tuple[int, int] = (1, 3)
     lane_width: tuple[float, float] = (3.5, 3.9)  # wide enough that a tracked 2.3 m ego keeps ~0.5 m each side
-    speed_limits: tuple[float, ...] = (8.33, 11.11, 13.89)  # 30 / 40 / 50 km/h
+    speed_limits: tuple[float, ...] = (8.33, 11.11, 13.89)  # 30 / 40 / 50 km/h, one drawn per road
     p_intersection: float = 0.5
     p_curve: float = 0.7  # share of non-junction pieces that are arcs (curves are where constant velocity fails)
     curve_radius: tuple[float, float] = (25.0, 60.0)
@@ -40,7 +42,8 @@ class Lane:
     id: int
     points: np.ndarray  # (P, 2) world centreline in driving direction
     width: float
-    speed_limit: float
+    speed_limit: float  # m/s
+    roadblock: int  # nuPlan lane group / lane group connector id
     successors: list[int] = field(default_factory=list)
     connector: bool = False
     light: tuple[int, int] | None = None  # (intersection, inbound arm) whose signal gates entering this connector
@@ -58,6 +61,7 @@ class Road:
     reference: np.ndarray  # (P, 2) centre (direction divider) polyline
     forward: list[int]  # lane ids along the reference, inner first
     backward: list[int]  # lane ids against the reference, inner first
+    speed_limit: float  # m/s, both directions
 
 
 @dataclass
@@ -122,7 +126,7 @@ class _Builder:
         self.w = float(rng.uniform(*cfg.lane_width))
         self.half = self.n * self.w  # road half width (kerb to divider)
         self.junction_half = self.half + 5.0  # room for the crosswalk band inside the square
-        self.speed = float(rng.choice(cfg.speed_limits))
+        self.roadblocks = 0  # ids handed out so far
         self.ego_lane = int(rng.integers(self.n))  # the ego keeps this lane index (no lane changes)
         self.lanes: dict[int, Lane] = {}
         self.roads: list[Road] = []
@@ -225,15 +229,21 @@ class _Builder:
         return turn == 2 or (turn == 3 and lane == 0) or (turn == 1 and lane == self.n - 1)
 
     # ---------------------------------------------------------------- lanes
-    def _new_lane(self, points: np.ndarray, **kw) -> int:
+    def _new_lane(self, points: np.ndarray, speed_limit: float, roadblock: int, **kw) -> int:
         lane_id = len(self.lanes)
-        self.lanes[lane_id] = Lane(lane_id, points, self.w, self.speed, **kw)
+        self.lanes[lane_id] = Lane(lane_id, points, self.w, speed_limit, roadblock, **kw)
         return lane_id
 
+    def _new_roadblock(self) -> int:
+        self.roadblocks += 1
+        return self.roadblocks - 1
+
     def _add_road(self, ref: np.ndarray, crosswalk_ok: bool) -> int:
-        fwd = [self._new_lane(pl.offset(ref, -(i + 0.5) * self.w)) for i in range(self.n)]
-        bwd = [self._new_lane(pl.offset(ref, (i + 0.5) * self.w)[::-1].copy()) for i in range(self.n)]
-        self.roads.append(Road(ref, fwd, bwd))
+        speed = float(self.rng.choice(self.cfg.speed_limits))
+        fwd_block, bwd_block = self._new_roadblock(), self._new_roadblock()
+        fwd = [self._new_lane(pl.offset(ref, -(i + 0.5) * self.w), speed, fwd_block) for i in range(self.n)]
+        bwd = [self._new_lane(pl.offset(ref, (i + 0.5) * self.w)[::-1].copy(), speed, bwd_block) for i in range(self.n)]
+        self.roads.append(Road(ref, fwd, bwd, speed))
         if crosswalk_ok and self.rng.random() < self.cfg.p_midblock_crosswalk:
             s = pl.cumulative_length(ref)
             if s[-1] > 60.0:
@@ -254,7 +264,8 @@ class _Builder:
         return (road.backward, road.forward) if starts_here else (road.forward, road.backward)
 
     def _connect(self) -> dict[tuple[int, int, int, int], int]:
-        """Connectors lane i -> lane i for every movement of every junction; returns their ids."""
+        """Connectors lane i -> lane i for every movement of every junction (one roadblock connector per movement,
+        limited to the slower of the two roads); returns their ids."""
         connectors = {}
         for j, junction in enumerate(self.intersections):
             arms = junction.inbound_arms
@@ -264,13 +275,16 @@ class _Builder:
                     if b == a:
                         continue
                     _, outbound = self._arm_lanes(j, b)
+                    block = None
                     for i, (src, dst) in enumerate(zip(inbound, outbound)):
                         if not self._turn_allowed(a, b, i):
                             continue
+                        block = self._new_roadblock() if block is None else block
                         p, q = self.lanes[src].points, self.lanes[dst].points
                         yaw0, yaw1 = pl.headings(p)[-1], pl.headings(q)[0]
-                        cid = self._new_lane(pl.bezier(p[-1], yaw0, q[0], yaw1), connector=True, light=(j, a),
-                                             successors=[dst])
+                        speed = min(self.lanes[src].speed_limit, self.lanes[dst].speed_limit)
+                        cid = self._new_lane(pl.bezier(p[-1], yaw0, q[0], yaw1), speed, block, connector=True,
+                                             light=(j, a), successors=[dst])
                         self.lanes[src].successors.append(cid)
                         connectors[(j, a, b, i)] = cid
         return connectors

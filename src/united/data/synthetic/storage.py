@@ -28,7 +28,7 @@ from united.data.synthetic.rigs import RIGS, rig_cameras
 from united.data.synthetic.world import World, WorldConfig, simulate
 
 log = logging.getLogger(__name__)
-FORMAT_VERSION = 2  # bumped whenever the generator changes what a (settings, seed) pair produces
+FORMAT_VERSION = 3  # bumped whenever the generator changes what a (settings, seed) pair produces
 CREATE_HINT = "python -m united.data.synthetic --out {root} --scenes 48 --seed 0"
 WORLD_ENTRIES = {"meta.json", "splits.json", "scenes"}  # all a generated world holds: --overwrite replaces only these
 
@@ -82,7 +82,9 @@ def frame_arrays(f: Frame) -> dict[str, np.ndarray]:
            "track_ids": f.agents.track_ids, "future": f.agents.future, "future_valid": f.agents.future_valid,
            "line_labels": f.map.line_labels, "centerline_ids": f.map.centerline_ids,
            "successors": np.array(succ, np.int64).reshape(-1, 2), "route": f.map.route,
-           "route_lane_ids": f.map.route_lane_ids, **{f"ego_{k}": v for k, v in vars(f.ego_future).items()},
+           "route_lane_ids": f.map.route_lane_ids, "centerline_roadblock_ids": f.map.centerline_roadblock_ids,
+           "centerline_speed_limits": f.map.centerline_speed_limits, "route_roadblock_ids": f.map.route_roadblock_ids,
+           **{f"ego_{k}": v for k, v in vars(f.ego_future).items()},
            **_ragged("lines", f.map.lines, 2), **_ragged("centerlines", f.map.centerlines, 2)}
     for layer in POLYGON_LAYERS:
         out.update(_ragged(f"poly_{layer}", f.map.polygons.get(layer, []), 2))
@@ -378,5 +380,7 @@ def _frame_from_arrays(data: dict, scene: str, index: int, cameras: Cameras) -> 
                  agents=Agents(data["boxes"], data["velocities"], data["labels"], data["track_ids"], data["future"],
                                data["future_valid"]),
                  map=MapData(_unragged(data, "lines"), data["line_labels"], _unragged(data, "centerlines"),
-                             data["centerline_ids"], successors, polygons, data["route"], data["route_lane_ids"]),
+                             data["centerline_ids"], successors, polygons, data["route"], data["route_lane_ids"],
+                             data["centerline_roadblock_ids"], data["centerline_speed_limits"],
+                             data["route_roadblock_ids"]),
                  ego_future=ego_future)

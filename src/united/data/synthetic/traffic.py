@@ -75,6 +75,7 @@ class Path:
     xy: np.ndarray  # (L, 2)
     yaw: np.ndarray  # (L,) unwrapped
     v_curve: np.ndarray  # (L,) sqrt(a_lat / curvature)
+    v_limit: np.ndarray  # (L,) speed limit of the lane under each grid point
     signal_s: np.ndarray  # (K,) arc length where each signalled connector begins (its stop line)
     signal_light: np.ndarray  # (K,) index into RoadNetwork light keys
 
@@ -89,8 +90,10 @@ class Path:
         yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
         kappa = np.abs(np.gradient(yaw)) if len(yaw) > 1 else np.zeros(1)
         starts = np.cumsum([0.0] + [net.lanes[i].length for i in lanes])[:-1]
+        under = np.clip(np.searchsorted(starts, np.arange(len(xy)), side="right") - 1, 0, len(lanes) - 1)
+        v_limit = np.array([net.lanes[i].speed_limit for i in lanes])[under]
         signalled = [k for k, i in enumerate(lanes) if net.lanes[i].light is not None]
-        return cls(list(lanes), xy, yaw, np.sqrt(a_lat / np.maximum(kappa, 1e-4)), starts[signalled],
+        return cls(list(lanes), xy, yaw, np.sqrt(a_lat / np.maximum(kappa, 1e-4)), v_limit, starts[signalled],
                    np.array([lights[net.lanes[lanes[k]].light] for k in signalled], np.int64))
 
     @property
@@ -100,13 +103,15 @@ class Path:
 
 class Fleet:
     """N lane-following drivers stepped together. Row i rides ``paths[i]``; ``s[i]`` is its reference point's
-    arc length there (rear axle for the ego, box centre for agents); ``front`` is reference -> front bumper."""
+    arc length there (rear axle for the ego, box centre for agents); ``front`` is reference -> front bumper.
+    A driver's speed is capped by its own ``v_des``, by ``limit_share`` times each lane's speed limit and by the
+    curves, each met ahead at comfortable braking."""
 
     def __init__(self, net: RoadNetwork, idm: IDM, rng: np.random.Generator | None = None) -> None:
         self.net, self.idm, self.rng = net, idm, rng
         self.lights = {key: n for n, key in enumerate(net.light_keys())}
         self.paths: list[Path] = []
-        self.s, self.v, self.a, self.v_des = (np.zeros(0) for _ in range(4))
+        self.s, self.v, self.a, self.v_des, self.limit_share = (np.zeros(0) for _ in range(5))
         self.committed = np.zeros(0)  # arc length of the stop line a driver has committed to pass (-inf: none)
         self.front, self.half_width = np.zeros(0), np.zeros(0)
         self.track_ids, self.labels, self.sizes = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
@@ -118,10 +123,11 @@ class Fleet:
         return len(self.paths)
 
     def add(self, lanes: list[int], s: float, v: float, v_des: float, size: np.ndarray, track_id: int, label: int,
-            front: float | None = None, extendable: bool = True) -> None:
+            front: float | None = None, extendable: bool = True, limit_share: float = 1.0) -> None:
         self.paths.append(Path.build(self.net, lanes, self.idm.a_lat, self.lights))
-        row = dict(s=s, v=v, a=0.0, committed=-np.inf, v_des=v_des, front=size[0] / 2 if front is None else front,
-                   half_width=size[1] / 2, track_ids=track_id, labels=label, extendable=extendable)
+        row = dict(s=s, v=v, a=0.0, committed=-np.inf, v_des=v_des, limit_share=limit_share,
+                   front=size[0] / 2 if front is None else front, half_width=size[1] / 2, track_ids=track_id,
+                   labels=label, extendable=extendable)
         for name, value in row.items():
             setattr(self, name, np.append(getattr(self, name), value).astype(getattr(self, name).dtype))
         self.sizes = np.concatenate([self.sizes, np.asarray(size, np.float64)[None]])
@@ -131,7 +137,8 @@ class Fleet:
         if mask.all():
             return
         self.paths = [p for p, k in zip(self.paths, mask) if k]
-        for name in ("s", "v", "a", "committed", "v_des", "front", "half_width", "track_ids", "labels", "sizes", "extendable"):
+        for name in ("s", "v", "a", "committed", "v_des", "limit_share", "front", "half_width", "track_ids", "labels",
+                     "sizes", "extendable"):
             setattr(self, name, getattr(self, name)[mask])
         self._packed = self._pose_cache = None
 
@@ -150,19 +157,20 @@ class Fleet:
 
     # ---------------------------------------------------------------- packed views
     def _pack(self) -> tuple:
-        """Paths padded to (N, L) arrays (last point repeated), their lengths and signal tables (N, K)."""
+        """Paths padded to (N, L) arrays (last point repeated), their speed caps (curves and each driver's share of
+        the speed limits), lengths and signal tables (N, K)."""
         if self._packed is None:
             n, size = len(self.paths), max([len(p.xy) for p in self.paths], default=1)
             k = max([len(p.signal_s) for p in self.paths], default=0)
-            xy, yaw, v_curve = np.zeros((n, size, 2)), np.zeros((n, size)), np.full((n, size), np.inf)
+            xy, yaw, v_cap = np.zeros((n, size, 2)), np.zeros((n, size)), np.full((n, size), np.inf)
             sig_s, sig_light = np.full((n, max(k, 1)), np.inf), np.zeros((n, max(k, 1)), np.int64)
             for i, p in enumerate(self.paths):
                 m = len(p.xy)
                 xy[i, :m], xy[i, m:] = p.xy, p.xy[-1]
                 yaw[i, :m], yaw[i, m:] = p.yaw, p.yaw[-1]
-                v_curve[i, :m] = p.v_curve
+                v_cap[i, :m] = np.minimum(p.v_curve, self.limit_share[i] * p.v_limit)
                 sig_s[i, :len(p.signal_s)], sig_light[i, :len(p.signal_s)] = p.signal_s, p.signal_light
-            self._packed = (xy, yaw, v_curve, np.array([p.length for p in self.paths]), sig_s, sig_light)
+            self._packed = (xy, yaw, v_cap, np.array([p.length for p in self.paths]), sig_s, sig_light)
         return self._packed
 
     def poses(self, ahead: np.ndarray | float = 0.0) -> np.ndarray:
@@ -196,12 +204,12 @@ class Fleet:
 
     # ---------------------------------------------------------------- control
     def curve_limits(self) -> tuple[np.ndarray, np.ndarray]:
-        """(N,) target speed (desired speed capped by every curve ahead reachable at comfortable braking) and
-        (N,) the constant deceleration that meets the tightest curve ahead exactly (0 if none binds)."""
-        v_curve = self._pack()[2]
+        """(N,) target speed (desired speed capped by every curve and speed limit ahead reachable at comfortable
+        braking) and (N,) the constant deceleration that meets the tightest of them ahead exactly (0 if none binds)."""
+        v_cap = self._pack()[2]
         ahead = np.arange(int(self.idm.lookahead) + 1)
-        k = np.minimum(self.s.astype(np.int64)[:, None] + ahead, v_curve.shape[1] - 1)
-        vc2 = np.take_along_axis(v_curve, k, 1) ** 2  # (N, A)
+        k = np.minimum(self.s.astype(np.int64)[:, None] + ahead, v_cap.shape[1] - 1)
+        vc2 = np.take_along_axis(v_cap, k, 1) ** 2  # (N, A)
         reach = np.sqrt(vc2 + 2 * self.idm.b_comfort * ahead)
         need = (self.v[:, None] ** 2 - vc2) / (2 * np.maximum(ahead, 1.0))
         return np.minimum(self.v_des, reach.min(1)), np.maximum(need.max(1), 0.0)

@@ -81,9 +81,10 @@ class World:
         tc = config.traffic
         limit = net.lanes[net.route[0]].speed_limit
         v0 = 0.0 if self.rng.random() < tc.p_ego_standstill else float(self.rng.uniform(0.4, 1.0)) * limit
-        # Row 0 of the fleet is the expert ego on its route (reference point: rear axle); agents follow.
+        # Row 0 of the fleet is the expert ego on its route (reference point: rear axle), driving at each lane's
+        # speed limit (PDM-Closed's target); agents follow.
         self.fleet = Fleet(net, config.idm, self.rng)
-        self.fleet.add(net.route, config.ego_start_s, v0, limit, np.array([EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT]), -1,
+        self.fleet.add(net.route, config.ego_start_s, v0, np.inf, np.array([EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT]), -1,
                        -1, front=EGO_FRONT, extendable=False)
         self.fleet.v[0] = self._comfortable_start(v0)
         self.ego_pose = self.fleet.poses()[0]
@@ -94,8 +95,8 @@ class World:
         self._spawn()
 
     def _comfortable_start(self, v0: float, b: float = 1.5) -> float:
-        """Cap the ego's initial speed so that it can stop at the first stop line and take the curves ahead
-        braking at ``b`` (the logged expert must be comfortable from its first frame)."""
+        """Cap the ego's initial speed so that it can stop at the first stop line and meet the curves and speed
+        limits ahead braking at ``b`` (the logged expert must be comfortable from its first frame)."""
         path = self.fleet.paths[0]
         gap = path.signal_s[path.signal_s > self.fleet.s[0]] - self.fleet.s[0] - EGO_FRONT - 2.0
         stop = float(np.sqrt(2 * b * max(gap[0], 0.0))) if len(gap) else np.inf
@@ -133,15 +134,16 @@ class World:
             "truck" if rng.random() < self.config.traffic.p_truck else "car")
         name = "car" if stalled else name
         size = self._size(name)
-        limit = net.lanes[lane_id].speed_limit
-        v_des = 0.0 if stalled else (rng.uniform(3.5, 6.0) if name == "bicycle" else rng.uniform(0.8, 1.05) * limit)
-        v = v_des * rng.uniform(0.5, 1.0)
+        # cars keep to 80-100 % of each lane's limit, cyclists to their own speed (below every limit)
+        share = 1.0 if stalled or name == "bicycle" else float(rng.uniform(0.8, 1.0))
+        v_des = 0.0 if stalled else (float(rng.uniform(3.5, 6.0)) if name == "bicycle" else np.inf)
+        v = min(v_des, share * net.lanes[lane_id].speed_limit) * rng.uniform(0.5, 1.0)
         lane = net.lanes[lane_id]
         xy = pl.pose_at(lane.points, lane.s, s)[:2]
         if min(np.linalg.norm(xy - t) for t in taken) < 12.0:
             return
         taken.append(xy)
-        self.fleet.add([lane_id], s, v, v_des, size, self._new_id(), LABEL[name])
+        self.fleet.add([lane_id], s, v, v_des, size, self._new_id(), LABEL[name], limit_share=share)
 
     def _spawn_stalled(self, taken: list[np.ndarray]) -> None:
         s_route = self.config.ego_start_s + float(self.rng.uniform(35, 80))
