@@ -168,6 +168,10 @@ def test_map_centerlines_route_and_speed_limits_equal_the_devkit(source, scenes,
     for lane_id, ring in golden["lane_polygons"].items():
         if int(lane_id) < 100:  # lanes; connector surfaces come from their own layer
             assert any(np.allclose(p, ring, atol=TOL) for p in m.polygons["lane"])
+    for layer in ("lane", "lane_connector"):  # polygon ids: each surface is the devkit's polygon of that lane id
+        assert len(m.polygon_ids[layer]) == len(m.polygons[layer]) and set(m.polygon_ids[layer]) <= set(ids)
+    for lane_id, poly in zip(m.polygon_ids["lane"], m.polygons["lane"]):
+        np.testing.assert_allclose(poly, golden["lane_polygons"][str(lane_id)], atol=TOL)
     route = np.asarray(golden["route"])
     route = route[np.r_[True, np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1) > 1e-6]]  # shared joints once
     np.testing.assert_allclose(m.route, route, atol=TOL)
@@ -232,6 +236,8 @@ def test_map_from_geopackage(source, scenes):
     assert m.route[:, 0].max() == pytest.approx(150 - 7.5, abs=1e-3)
     red = m.polygons["red_light"]
     assert len(red) == 1 and np.allclose([red[0][:, 0].min(), red[0][:, 1].max()], [52.5, 1.75], atol=1e-4)
+    connectors = dict(zip(m.polygon_ids["lane_connector"].tolist(), m.polygons["lane_connector"]))
+    assert len(m.polygon_ids["red_light"]) == 1 and np.allclose(connectors[int(m.polygon_ids["red_light"][0])], red[0])
     assert m.successors[1] == [100] and m.successors[100] == [3]
 
 

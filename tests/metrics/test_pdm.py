@@ -6,6 +6,7 @@ import pytest
 from united.data.schema import SchemaError
 from united.metrics.pdm import PDMScenario, PDMScorer
 from united.metrics.pdm.common import WHEEL_BASE, StateIndex as S, initial_state
+from united.metrics.pdm.reference import observed_objects
 from united.metrics.pdm.scenes import AgentSpec, RoadSpec, straight_clip
 from united.metrics.pdm.scorer import normalised_progress
 from united.metrics.pdm.simulation import interpolate_trajectory, simulate
@@ -162,3 +163,39 @@ def test_bad_input_is_rejected_with_a_clear_error():
     clip.current.map.route = np.zeros((1, 3))
     with pytest.raises(SchemaError, match="map.route"):
         PDMScenario.from_clip(clip)
+
+
+def test_polygon_ids_pair_lane_surfaces_where_geometry_cannot():
+    """A lane whose drawn centerline lies outside its own surface: MapData.polygon_ids still finds it on route (a
+    lane change into it keeps DDC 1); without ids the geometric pairing misses it and DDC drops."""
+    t = np.arange(1, 9) * 0.5
+    u = np.clip(t / 4.0, 0.0, 1.0)
+    change = np.stack([10.0 * t, 3.5 * (3 * u**2 - 2 * u**3), np.zeros(8)], -1)
+    results = []
+    for with_ids in (True, False):
+        clip = straight_clip(ego_speed=10.0, human=change)
+        mp = clip.current.map
+        mp.centerlines[1] = mp.centerlines[1] + np.array([0.0, 2.5])  # lane 1's line leaves its polygon
+        if not with_ids:
+            mp.polygon_ids = {}
+        scenario = PDMScenario.from_clip(clip)
+        assert len(scenario.route_lanes) == (2 if with_ids else 1)
+        results.append(PDMScorer("v2", human_filter=False).score(scenario, change).ddc)
+    assert results[0] == 1.0 and results[1] < 1.0
+
+
+def test_polygon_ids_must_match_their_polygons():
+    frame = straight_clip().current
+    frame.map.polygon_ids["lane"] = frame.map.polygon_ids["lane"][:1]
+    with pytest.raises(SchemaError, match=r"'map.polygon_ids\['lane'\]' has 1 ids for 2 polygons"):
+        frame.validate()
+
+
+@pytest.mark.parametrize("label, cap", [("car", 50), ("pedestrian", 25), ("bicycle", 10), ("traffic_cone", 50)])
+def test_pdm_closed_observes_the_nearest_objects_of_each_class_up_to_its_cap(label, cap):
+    """PDMObjectManager: the nearest 50 vehicles / 25 pedestrians / 10 bicycles / 50 static objects within 100 m."""
+    agents = [AgentSpec(k, 10.0 + 1.5 * k, 30.0, label=label, length=0.5, width=0.5) for k in range(cap + 3)]
+    agents.append(AgentSpec(999, 1.5, -101.0, label="bicycle", length=0.5, width=0.5))  # > 100 m from the centre
+    scenario = PDMScenario.from_clip(straight_clip(agents=agents))
+    kept = {scenario.tracks.tokens[k] for k in observed_objects(scenario.tracks)}
+    assert kept == {str(k) for k in range(cap)}

@@ -259,6 +259,11 @@ class NuplanMap:
                                          if int(self.connectors.ids[i]) in red], ego),
             "carpark": local_polygons([self.carparks.geoms[i] for i in self.carparks.near(region)], ego),
         }
+        polygon_ids = {  # the fids of the polygons above, in their order (local_polygons drops empty ones)
+            "lane": [int(self.lanes.ids[i]) for i in lane_idx if not self.lanes.geoms[i].is_empty],
+            "lane_connector": [int(self.connectors.ids[i]) for i in conn_idx if not self.connectors.geoms[i].is_empty],
+            "red_light": [int(self.connectors.ids[i]) for i in conn_idx
+                          if int(self.connectors.ids[i]) in red and not self.connectors.geoms[i].is_empty]}
         route = self._route(ego, route_blocks)
         if len(route):
             route[:, :2] = transform_points(route[:, :2], g2e)
@@ -271,7 +276,8 @@ class NuplanMap:
                                                  np.int64),
                        centerline_roadblock_ids=np.asarray([self.roadblock_of.get(i, -1) for i in ids], np.int64),
                        centerline_speed_limits=np.asarray([self.speed_limit.get(i, np.nan) for i in ids], np.float32),
-                       route_roadblock_ids=np.asarray(route_blocks, np.int64), available=True)
+                       route_roadblock_ids=np.asarray(route_blocks, np.int64), available=True,
+                       polygon_ids={k: np.asarray(v, np.int64) for k, v in polygon_ids.items()})
 
     def _route_blocks(self, roadblock_ids: list[str], where: str) -> list[int]:
         """The frame's route roadblocks, repeats removed in order (navsim ``_load_route_dicts``)."""

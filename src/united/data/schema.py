@@ -142,6 +142,9 @@ class MapData:
     # roadblocks of the route: navsim counts every lane of an on-route roadblock as on route
     route_roadblock_ids: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
     available: bool = True  # False when the source has no map (the map task is then disabled)
+    # layer -> (K,) int64 map id of each polygon, aligned with polygons[layer] (nuPlan: the lane / lane-connector fid,
+    # = its centerline id); a layer without ids is paired with centerlines by geometry (the PDM scorer's fallback)
+    polygon_ids: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -199,6 +202,10 @@ class Frame:
             raise SchemaError(f"frame {self.token}{where}: 'map.lines' and 'map.line_labels' differ in length")
         for i, line in enumerate(self.map.lines):
             check(f"map.lines[{i}]", line, (None, 2))
+        for layer, ids in self.map.polygon_ids.items():
+            if len(ids) != len(self.map.polygons.get(layer, [])):
+                raise SchemaError(f"frame {self.token}{where}: 'map.polygon_ids[{layer!r}]' has {len(ids)} ids for "
+                                  f"{len(self.map.polygons.get(layer, []))} polygons")
         check("ego_future.poses", self.ego_future.poses, (EGO_FUTURE_STEPS, 3))
         check("ego_future.path", self.ego_future.path, (PATH_POINTS, 2))
         check("ego_future.speed", self.ego_future.speed, (SPEED_STEPS,))

@@ -13,6 +13,7 @@ from ...data.schema import AGENT_CLASSES, Clip, Frame, SchemaError
 from .common import DT, HISTORY_S, STATE_DIM, STATIC_CLASSES, StateIndex as S, initial_state
 from .geometry import ego_coords
 
+LANE_LAYERS = ("lane", "lane_connector")
 V1_STEPS = 51  # v1.1 observation covers 0..5 s (TTC looks 0.9 s past the 4 s horizon)
 # Fallback without roadblock ids: a lane polygon is on the route when the route centerline runs through at
 # least this fraction of its diameter (a crossing connector is cut only briefly).
@@ -73,8 +74,9 @@ class PDMScenario:
         centerline = np.asarray(cur.map.route, np.float64).reshape(-1, 3)[:, :2]
         if len(centerline) < 2:
             raise SchemaError(f"scene {cur.token}: 'map.route' needs >= 2 points for the PDM centerline")
-        lanes = [p for layer in ("lane", "lane_connector") for p in cur.map.polygons.get(layer, [])]
-        own = _own_centerlines(lanes, cur.map)
+        lanes = [p for layer in LANE_LAYERS for p in cur.map.polygons.get(layer, [])]
+        own = [c for layer in LANE_LAYERS for c in _own_centerlines(cur.map.polygons.get(layer, []), cur.map,
+                                                                   cur.map.polygon_ids.get(layer))]
         route_lanes = [p for p, c in zip(lanes, own) if _lane_on_route(p, c, cur.map, centerline)]
         red, active = _red_lights(frames, times, grid, centerline)
         speed_limit = _starting_lane_speed_limit(lanes, own, cur.map, centerline)
@@ -97,8 +99,12 @@ def _by_roadblock(mp) -> bool:
     return bool(len(mp.route_roadblock_ids)) and len(mp.centerline_roadblock_ids) == len(mp.centerlines) > 0
 
 
-def _own_centerlines(polygons: list[np.ndarray], mp) -> list[int]:
-    """Index of each polygon's own centerline (-1: none), see OWN_CENTERLINE_AT."""
+def _own_centerlines(polygons: list[np.ndarray], mp, ids: np.ndarray | None = None) -> list[int]:
+    """Index of each polygon's own centerline (-1: none): the centerline with the polygon's map id where the layer
+    carries ids (MapData.polygon_ids), else by geometry (OWN_CENTERLINE_AT)."""
+    if ids is not None:
+        index = {int(c): k for k, c in enumerate(mp.centerline_ids)}
+        return [index.get(int(i), -1) for i in ids]
     if not polygons or not mp.centerlines:
         return [-1] * len(polygons)
     lines = np.array([shapely.LineString(np.asarray(c, np.float64)[:, :2]) for c in mp.centerlines], dtype=object)
@@ -196,9 +202,11 @@ def _red_lights(frames: list[Frame], times: np.ndarray, grid: np.ndarray, center
     polys, owner = [], []
     for k, f in enumerate(frames):
         m = _to_current(f, frames[0])
-        for p in f.map.polygons.get("red_light", []):
+        ids = f.map.polygon_ids.get("red_light")
+        for k_red, p in enumerate(f.map.polygons.get("red_light", [])):
             p_cur = transform_points(np.asarray(p, np.float64), m)
-            if _lane_on_route(p_cur, _own_centerlines([p_cur], cur_map)[0], cur_map, centerline):
+            own = _own_centerlines([p_cur], cur_map, None if ids is None else ids[k_red:k_red + 1])[0]
+            if _lane_on_route(p_cur, own, cur_map, centerline):
                 polys.append(p_cur)
                 owner.append(k)
     frame_of_step = np.clip(np.searchsorted(times, grid + 1e-6, side="right") - 1, 0, len(frames) - 1)

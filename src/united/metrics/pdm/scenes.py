@@ -102,6 +102,14 @@ def road_polygons(road: RoadSpec) -> dict[str, list[np.ndarray]]:
     return polys
 
 
+def _polygon_ids(pieces: list[LanePiece]) -> dict[str, np.ndarray]:
+    """Centerline id (= piece index) of each lane / connector polygon, in ``road_polygons`` order."""
+    lanes = [k for k, p in enumerate(pieces) if p.roadblock < 300]
+    connectors = [k for k, p in enumerate(pieces) if p.roadblock == 300]
+    return {"lane": np.array(lanes, np.int64), "lane_connector": np.array(connectors, np.int64),
+            "red_light": np.array(connectors, np.int64)}
+
+
 def _frame(index: int, t: float, start_time: float, ego_pose: np.ndarray, ego_speed: float,
            agents: list[AgentSpec], road: RoadSpec, human: np.ndarray, token: str) -> Frame:
     ego2global = pose_matrix(*ego_pose)
@@ -127,7 +135,9 @@ def _frame(index: int, t: float, start_time: float, ego_pose: np.ndarray, ego_sp
                  centerline_ids=np.arange(len(pieces), dtype=np.int64),
                  centerline_roadblock_ids=np.array([p.roadblock for p in pieces], np.int64),
                  centerline_speed_limits=np.full(len(pieces), road.speed_limit, np.float32),
-                 route_roadblock_ids=np.unique([p.roadblock for p in pieces if p.roadblock // 100 != 2]).astype(np.int64))
+                 route_roadblock_ids=np.unique([p.roadblock for p in pieces
+                                                if p.roadblock // 100 != 2]).astype(np.int64),
+                 polygon_ids=_polygon_ids(pieces))
     cams = Cameras(names=(), intrinsics=np.zeros((0, 3, 3)), cam2ego=np.zeros((0, 4, 4)), image_size=(0, 0))
     future = EgoFuture(poses=human, valid=np.ones(EGO_FUTURE_STEPS, bool), path=np.zeros((PATH_POINTS, 2)),
                        path_valid=np.zeros(PATH_POINTS, bool), speed=np.zeros(SPEED_STEPS),
