@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from united.data.sources import DataError, ImageReader, decode_scale, read_image
-from united.data.transforms import resize_images, resize_matrix
+from united.data.transforms import IMAGENET_MEAN, IMAGENET_STD, normalize_images, resize_images, resize_matrix
 
 STORED = (1080, 1920)  # NAVSIM's camera size
 TARGET = (352, 640)  # the paper input
@@ -147,3 +147,11 @@ def test_cuda_decoding_is_an_option_checked_at_construction():
     else:
         with pytest.raises(ValueError, match="decode_device='cuda' needs a CUDA device"):
             ImageReader((32, 64), device="cuda")
+
+
+def test_normalisation_of_served_images_is_the_imagenet_formula_per_channel():
+    images = np.random.default_rng(0).integers(0, 256, (3, 8, 16, 3), dtype=np.uint8)
+    expected = ((images / 255.0 - IMAGENET_MEAN) / IMAGENET_STD).transpose(0, 3, 1, 2)
+    np.testing.assert_allclose(normalize_images(images), expected, atol=1e-6)
+    out = np.zeros((3, 3, 8, 16), np.float32)
+    assert normalize_images(images, out=out) is out and np.allclose(out, expected, atol=1e-6)

@@ -179,11 +179,11 @@ class ImageReader:
     """Camera images of a source as the model reads them: (H, W, 3) uint8 RGB at ``image_hw`` (None = stored size).
 
     CPU: a JPEG at least twice the target on both sides is decoded at 1/2, 1/4 or 1/8 scale (``decode_scale``);
-    the resize that follows shrinks by at most 2x and is bilinear (at ratios <= 2 it reads every source pixel),
-    cv2.INTER_AREA only for larger shrinks (other formats, sides r does not divide), bilinear for enlarging.
+    the resize that follows is bilinear when it shrinks by at most 2x (it then reads every source pixel; the
+    case after a DCT-scaled decode) or enlarges, cv2.INTER_AREA for larger shrinks (sides r does not divide, PNG).
     ``cache`` decoded images, keyed by path and target size, are kept per process (per DataLoader worker),
     least recently used out: clips that overlap in a stream (the next clip of a stream shares all its frames but
-    one) then decode each frame once. The cache holds ``cache`` x H x W x 3 bytes (43 MB for 64 images at 352x640).
+    one) then decode each frame once. The cache holds ``cache`` x H x W x 3 bytes (32 images at 352x640: 22 MB).
     ``device='cuda'``: nvJPEG decoding (torchvision.io.decode_jpeg) and an antialiased bilinear resize on the
     GPU, same pixel map; CUDA cannot start in forked DataLoader workers, so it needs num_workers=0."""
 

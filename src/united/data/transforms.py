@@ -79,9 +79,10 @@ def normalize_images(images: np.ndarray, jitter: np.ndarray | None = None, out: 
     written into ``out`` when given."""
     channels_first = images.transpose(0, 3, 1, 2)
     out = np.empty(channels_first.shape, np.float32) if out is None else out
-    if jitter is None:
-        for c in range(3):
-            np.take(_NORMALIZE_LUT[c], channels_first[:, c], out=out[:, c])
+    if jitter is None:  # cv2.LUT on contiguous planes: ~5x np.take on the strided channels, same values
+        for v, image in enumerate(images):
+            for c, plane in enumerate(cv2.split(image)):
+                out[v, c] = cv2.LUT(plane, _NORMALIZE_LUT[c])
         return out
     rgb = PhotometricJitter.apply(images.astype(np.float32) * (1.0 / 255.0), jitter)
     out[:] = ((rgb - IMAGENET_MEAN) / IMAGENET_STD).transpose(0, 3, 1, 2)
