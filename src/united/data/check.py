@@ -16,20 +16,14 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-
-from united.data.geometry import box_corners, project_points  # noqa: E402
-from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Frame, SchemaError  # noqa: E402
+from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Frame, SchemaError
+from united.viz.frame import save_frame
 
 CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
-LINE_COLOURS = {"lane_divider": "0.5", "ped_crossing": "tab:orange", "road_boundary": "k"}
-BOX_EDGES = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
 
 
 @dataclass
@@ -121,56 +115,8 @@ def check(overrides: list[str], frames: int = 16, split: str | None = None, out:
         summary.bad.append(f"{skipped} frames skipped at indexing (skip_bad_frames)")
     print(summary.text())
     if out and shown is not None:
-        print(f"wrote {draw(shown, out)}")
+        print(f"wrote {save_frame(shown, out)}")
     return summary
-
-
-def draw(f: Frame, out: str) -> Path:
-    """Cameras (boxes and map lines projected) above the BEV of one frame."""
-    images = f.cameras.images
-    cols = (len(images) + 1) // 2
-    fig = plt.figure(figsize=(3 * cols, 9))
-    corners = box_corners(f.agents.boxes) if len(f.agents) else np.zeros((0, 8, 3))
-    uv_box, ok_box = project_points(corners.reshape(-1, 3), f.cameras.ego2img)
-    lines = [np.concatenate([ln, np.zeros((len(ln), 1))], 1) for ln in f.map.lines]
-    for v, img in enumerate(images):
-        ax = fig.add_subplot(4, cols, v + 1)
-        ax.imshow(img)
-        h, w = img.shape[:2]
-        for line, label in zip(lines, f.map.line_labels):
-            uv, ok = project_points(line, f.cameras.ego2img[v:v + 1])
-            ax.plot(np.where(ok[0], uv[0, :, 0], np.nan), np.where(ok[0], uv[0, :, 1], np.nan),
-                    color=LINE_COLOURS[MAP_CLASSES[label]], lw=0.6)
-        for b in range(len(corners)):
-            uv, ok = uv_box[v, 8 * b:8 * b + 8], ok_box[v, 8 * b:8 * b + 8]
-            for a, c in BOX_EDGES:
-                if ok[a] and ok[c]:
-                    ax.plot(uv[[a, c], 0], uv[[a, c], 1], color="tab:red", lw=0.7)
-        ax.set_xlim(0, w)
-        ax.set_ylim(h, 0)
-        ax.set_title(f.cameras.names[v], fontsize=7)
-        ax.axis("off")
-    ax = fig.add_subplot(2, 1, 2)
-    for poly in f.map.polygons.get("drivable_area", []):
-        ax.fill(poly[:, 1], poly[:, 0], color="0.9")
-    for line, label in zip(f.map.lines, f.map.line_labels):
-        ax.plot(line[:, 1], line[:, 0], color=LINE_COLOURS[MAP_CLASSES[label]], lw=0.8)
-    if len(f.map.route):
-        ax.plot(f.map.route[:, 1], f.map.route[:, 0], "c--", lw=1, label="route")
-    for poly, fut, ok in zip(corners[:, :4, :2], f.agents.future, f.agents.future_valid):
-        ax.fill(poly[:, 1], poly[:, 0], color="tab:blue", alpha=0.7)
-        ax.plot(fut[ok, 1], fut[ok, 0], color="tab:blue", lw=0.6)
-    ego = f.ego_future
-    ax.plot(ego.poses[ego.valid, 1], ego.poses[ego.valid, 0], "r.-", label="ego future")
-    ax.set_xlim(40, -40)  # y to the left, as seen from above
-    ax.set_ylim(-30, 60)
-    ax.set_aspect("equal")
-    ax.set_title(f"{f.token}  command={f.ego.command.name}  speed={np.hypot(*f.ego.velocity):.1f} m/s", fontsize=8)
-    ax.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out, dpi=80)
-    plt.close(fig)
-    return Path(out)
 
 
 def main(argv: list[str] | None = None) -> None:
