@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shapely.geometry import Point, Polygon
+from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import unary_union
 
 from united.data.geometry import box_polygon_xy, pose_matrix, project_points, relative_pose, transform_points
@@ -309,18 +309,26 @@ def test_traffic_and_expert_keep_to_the_speed_limits():
     assert max(ego_share) > 0.9  # ...and the expert drives up to it where the road is free
 
 
-def test_stored_frames_carry_roadblocks_speed_limits_and_route_roadblocks(dataset):
+def test_stored_frames_carry_roadblocks_speed_limits_route_roadblocks_and_polygon_ids(dataset):
     src = SyntheticSource(dataset)
     scene = src.scenes("train")[0]
     world = World(scene_seeds(3, int(scene.split("_")[1]))[0])
     gt = SceneGroundTruth(world, simulate(world, 4), scene, Ranges())
+    lanes = world.network.lanes
     for i in range(src.num_frames(scene)):
         stored, made = src.load_frame(scene, i, with_images=False).map, gt.frame(i, rig_cameras("nuscenes6", (16, 32))).map
         assert len(stored.centerline_roadblock_ids) == len(stored.centerline_speed_limits) == len(stored.centerlines) > 0
         for key in ("centerline_ids", "centerline_roadblock_ids", "centerline_speed_limits", "route_roadblock_ids",
                     "route_lane_ids"):
             np.testing.assert_array_equal(getattr(stored, key), getattr(made, key))
-        lanes = world.network.lanes
+        assert stored.polygon_ids.keys() == made.polygon_ids.keys() == {"lane", "lane_connector", "red_light"}
+        line_of = dict(zip(stored.centerline_ids.tolist(), stored.centerlines))
+        for layer, ids in stored.polygon_ids.items():  # a lane surface carries its centerline's id
+            np.testing.assert_array_equal(ids, made.polygon_ids[layer])
+            assert len(ids) == len(stored.polygons[layer]) and set(ids.tolist()) <= set(line_of)
+            for k in set(ids.tolist()):  # the parts of its surface hold its centerline
+                surface = unary_union([Polygon(q) for q, j in zip(stored.polygons[layer], ids) if j == k])
+                assert surface.buffer(1e-3).contains(LineString(line_of[k]).interpolate(0.5, normalized=True))
         assert stored.route_roadblock_ids.tolist() == list(dict.fromkeys(lanes[i].roadblock for i in world.network.route))
         on_route = set(stored.route_roadblock_ids.tolist())
         assert set(stored.route_lane_ids.tolist()) == {i for i in stored.centerline_ids.tolist()

@@ -176,17 +176,19 @@ class SceneGroundTruth:
                                for p in parts]
         red = set(snap.red_lanes.tolist())
         clipped = _clip_polygons([transform_points(self.lane_polys[lane.id], to_ego) for lane in lanes], r_plan)
+        polygon_ids = {layer: [] for layer in ("lane", "lane_connector", "red_light")}  # lane id = centerline id
         for lane, parts in zip(lanes, clipped):
-            polygons["lane_connector" if lane.connector else "lane"] += parts
-            if lane.id in red:
-                polygons["red_light"] += parts
+            for layer in ("lane_connector" if lane.connector else "lane", *(("red_light",) if lane.id in red else ())):
+                polygons[layer] += parts
+                polygon_ids[layer] += [lane.id] * len(parts)
         # as the NAVSIM loader: the route's roadblocks in order, on route = every lane of one of them
         on_route = [lane.id for lane in kept if lane.roadblock in self.route_blocks]
         return MapData(lines, np.asarray(labels, np.int64), centerlines, np.asarray(ids, np.int64), successors,
                        polygons, self._route(snap, to_ego), np.asarray(sorted(on_route), np.int64),
                        centerline_roadblock_ids=np.asarray([lane.roadblock for lane in kept], np.int64),
                        centerline_speed_limits=np.asarray([lane.speed_limit for lane in kept], np.float32),
-                       route_roadblock_ids=np.asarray(self.route_blocks, np.int64))
+                       route_roadblock_ids=np.asarray(self.route_blocks, np.int64),
+                       polygon_ids={k: np.asarray(v, np.int64) for k, v in polygon_ids.items()})
 
     def _route(self, snap: Snapshot, to_ego: np.ndarray) -> np.ndarray:
         reach = max(abs(v) for v in self.ranges.planning)

@@ -29,7 +29,7 @@ from united.data.synthetic.world import World, WorldConfig, simulate
 
 log = logging.getLogger(__name__)
 FORMAT_VERSION = 3  # bumped whenever the generator changes what a (settings, seed) pair produces
-CREATE_HINT = "python -m united.data.synthetic --out {root} --scenes 48 --seed 0"
+CREATE_HINT = "python -m united.data.synthetic --out {root} --scenes 120 --seed 0"  # conf/data/synthetic.yaml
 WORLD_ENTRIES = {"meta.json", "splits.json", "scenes"}  # all a generated world holds: --overwrite replaces only these
 
 
@@ -88,6 +88,7 @@ def frame_arrays(f: Frame) -> dict[str, np.ndarray]:
            **_ragged("lines", f.map.lines, 2), **_ragged("centerlines", f.map.centerlines, 2)}
     for layer in POLYGON_LAYERS:
         out.update(_ragged(f"poly_{layer}", f.map.polygons.get(layer, []), 2))
+    out.update({f"poly_{layer}_ids": ids for layer, ids in f.map.polygon_ids.items()})
     return out
 
 
@@ -373,6 +374,7 @@ def _frame_from_arrays(data: dict, scene: str, index: int, cameras: Cameras) -> 
     for a, b in data["successors"]:
         successors.setdefault(int(a), []).append(int(b))
     polygons = {layer: _unragged(data, f"poly_{layer}") for layer in POLYGON_LAYERS}
+    polygon_ids = {layer: data[f"poly_{layer}_ids"] for layer in POLYGON_LAYERS if f"poly_{layer}_ids" in data}
     ego_future = EgoFuture(**{f.name: data[f"ego_{f.name}"] for f in fields(EgoFuture)})
     return Frame(token=f"{scene}_{index:03d}", scene=scene, index=index, timestamp=float(data["timestamp"]),
                  cameras=cameras, ego=EgoState(data["ego2global"], data["velocity"], data["acceleration"],
@@ -382,5 +384,5 @@ def _frame_from_arrays(data: dict, scene: str, index: int, cameras: Cameras) -> 
                  map=MapData(_unragged(data, "lines"), data["line_labels"], _unragged(data, "centerlines"),
                              data["centerline_ids"], successors, polygons, data["route"], data["route_lane_ids"],
                              data["centerline_roadblock_ids"], data["centerline_speed_limits"],
-                             data["route_roadblock_ids"]),
+                             data["route_roadblock_ids"], polygon_ids=polygon_ids),
                  ego_future=ego_future)
