@@ -11,7 +11,8 @@ import torch
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from united.metrics.detection import BoxSet, nuscenes_detection
+from united.data.schema import AGENT_CLASSES
+from united.metrics.detection import TP_METRICS, BoxSet, DetectionConfig, nuscenes_detection
 from united.metrics.map_ap import chamfer_map_ap
 from united.metrics.motion import motion_metrics
 from united.metrics.planning import STEPS, planning_errors, summarise
@@ -22,13 +23,32 @@ def _rank() -> int:
     return torch.distributed.get_rank() if torch.distributed.is_available() and torch.distributed.is_initialized() else 0
 
 
+CLASS_CHOICES = ("all", "present")
+
+
+def class_mean_scores(res: dict, names: list[str], cfg: DetectionConfig = DetectionConfig()) -> dict[str, float]:
+    """mAP and NDS of a ``nuscenes_detection`` result averaged over the classes ``names`` only (its own formulas)."""
+    m_ap = float(np.mean([np.mean(list(res["ap"][c].values())) for c in names]))
+    errors = [float(np.nanmean([res["label_tp_errors"][c][m] for c in names])) for m in TP_METRICS]
+    tp_scores = [max(0.0, 1.0 - e) for e in errors]
+    return {"mAP": m_ap, "NDS": (cfg.mean_ap_weight * m_ap + sum(tp_scores)) / (cfg.mean_ap_weight + len(TP_METRICS))}
+
+
 class DetectionMAP(Metric):
-    """nuScenes mAP / NDS over the epoch. Rows: key, x, y, z, l, w, h, yaw, vx, vy, label, score, GT attribute."""
+    """nuScenes mAP / NDS over the epoch. Rows: key, x, y, z, l, w, h, yaw, vx, vy, label, score, GT attribute.
+
+    ``classes="all"``: the devkit's mean over all ten classes, a class without GT counting AP 0 (nuScenes, where
+    every class has GT in val). ``"present"``: the mean over the classes with GT in the evaluated split, as the
+    map AP and mmdet do, for datasets that define fewer classes: the synthetic world has 6 of the 10, and "all"
+    caps a perfect detector there at 0.6."""
 
     full_state_update = False
 
-    def __init__(self, **kwargs):
+    def __init__(self, classes: str = "all", **kwargs):
         super().__init__(**kwargs)
+        if classes not in CLASS_CHOICES:
+            raise ValueError(f"DetectionMAP(classes={classes!r}); choose one of {CLASS_CHOICES}")
+        self.classes = classes
         self.add_state("pred_rows", default=[], dist_reduce_fx="cat")
         self.add_state("gt_rows", default=[], dist_reduce_fx="cat")
         self.add_state("samples", default=[], dist_reduce_fx="cat")  # (S, 2) sample_index, key
@@ -76,6 +96,11 @@ class DetectionMAP(Metric):
         gt_sets = [BoxSet(r[:, 1:8], r[:, 8:10], r[:, 10].astype(np.int64), attributes=r[:, 12].astype(np.int64))
                    for r in (gts[gts[:, 0] == k] for k in keys)]
         res = nuscenes_detection(pred_sets, gt_sets)
+        if self.classes == "present":
+            cfg = DetectionConfig()
+            seen = {int(c) for g in gt_sets for c in g.within_class_range(cfg.class_range).labels}
+            names = [name for i, name in enumerate(AGENT_CLASSES) if i in seen]
+            res = class_mean_scores(res, names, cfg) if names else {"mAP": float("nan"), "NDS": float("nan")}
         return {"mAP": torch.tensor(res["mAP"]), "NDS": torch.tensor(res["NDS"])}
 
 

@@ -26,8 +26,8 @@ class NavsimSystem(DrivingSystem):
         self.pdm_stream = PDMStream()
 
     def build_metrics(self) -> nn.ModuleDict:
-        return nn.ModuleDict({"pdm": PDMSMetric(self.pdm_version), "det": DetectionMAP(), "map": MapAP(),
-                              "motion": MotionMetric(), "openloop": OpenLoopPlanning()})
+        return nn.ModuleDict({"pdm": PDMSMetric(self.pdm_version), "det": DetectionMAP(classes="present"),
+                              "map": MapAP(), "motion": MotionMetric(), "openloop": OpenLoopPlanning()})
 
     def update_metrics(self, metrics: nn.ModuleDict, batch: dict, pred: dict, stage: str) -> None:
         trajectories = pred["plan"]["traj"].detach().cpu().double().numpy()               # (B, 8, 3)
