@@ -41,4 +41,6 @@ def test_tiny_synthetic_world(tmp_path, capsys):
                  "data.image_hw=[32,64]", "data.prepare.workers=1"]
     summary = check(overrides, frames=3, split="train", out=str(tmp_path / "syn.png"))
     assert summary.frames == 3 and summary.with_route == 3 and sum(summary.classes.values()) > 0
+    assert summary.speed_limited == summary.centerlines > 0 and summary.route_roadblocks >= 3  # every lane has both
+    assert 8.3 <= min(summary.speed_range) and max(summary.speed_range) <= 13.9  # the roads' 30-50 km/h
     assert (tmp_path / "syn.png").is_file() and "route: 3/3 frames" in capsys.readouterr().out
