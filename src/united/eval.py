@@ -42,13 +42,13 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             finish_run()
         metrics = to_float_dict(trainer.callback_metrics)
         name = "UniTeD"
-        if cfg.get("submission"):
-            from united.evaluation import write_submission
-
-            print(f"submission written to {write_submission(system, datamodule, cfg)}")
     print(format_table({name: {k.split("/", 1)[-1]: v for k, v in metrics.items()}}))
     out = write_metrics(cfg.paths.output_dir, metrics)
     print(f"metrics written to {out}")
+    if cfg.get("submission") and not cfg.get("agent"):
+        from united.evaluation import write_submission
+
+        print(f"submission written to {write_submission(system, cfg)}")
     return metrics
 
 

@@ -50,10 +50,11 @@ def evaluate_planner(name: str, datamodule, split: str, cfg: DictConfig) -> dict
     return {k: float(v) for k, v in metric.compute().items()}
 
 
-def write_submission(system, datamodule, cfg: DictConfig) -> Path:
-    """NAVSIM leaderboard file (token -> 8 poses) of the model's plans on ``cfg.split``."""
+def write_submission(system, cfg: DictConfig) -> Path:
+    """NAVSIM leaderboard file (token -> navsim Trajectory) of the model's plans on ``cfg.split``, in the layout of
+    the config's NAVSIM version."""
     from united.data.navsim import write_navsim_submission
 
     path = Path(cfg.paths.output_dir) / "submission.pkl"
-    write_navsim_submission(path, system.submission)
+    write_navsim_submission(path, system.submission, version=cfg.model.get("pdm_version", "v1"))
     return path

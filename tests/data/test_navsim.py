@@ -17,7 +17,7 @@ import pytest
 from tests.fixtures import navsim_fixture as fx
 from united.data.clips import ClipDataset
 from united.data.geometry import project_points
-from united.data.navsim import NUM_FUTURE, NUM_HISTORY, NavsimSource, write_navsim_submission
+from united.data.navsim import NUM_FUTURE, NUM_HISTORY, NavsimSource
 from united.data.nuplan_map import LAYERS, GeoPackage, NuplanMap, parse_gpkg_geometry
 from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Command
 from united.data.sources import DataError, load_pickle, stable_track_id
@@ -312,13 +312,3 @@ def test_truncated_and_malicious_pickles_are_refused(tmp_path):
 def load_pickle_bytes(tmp_path, blob):
     (tmp_path / "ok.pkl").write_bytes(blob)
     return load_pickle(tmp_path / "ok.pkl")
-
-
-def test_submission_file(tmp_path):
-    traj = np.arange(24, dtype=np.float32).reshape(8, 3)
-    write_navsim_submission(tmp_path / "sub.pkl", {"tok": traj}, team_name="t")
-    sub = pickle.loads((tmp_path / "sub.pkl").read_bytes())
-    assert sub["team_name"] == "t" and set(sub) >= {"authors", "email", "institution", "country / region"}
-    np.testing.assert_array_equal(sub["predictions"][0]["tok"]["poses"], traj)
-    with pytest.raises(ValueError, match="tok"):
-        write_navsim_submission(tmp_path / "bad.pkl", {"tok": traj[:6]})

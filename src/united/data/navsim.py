@@ -29,9 +29,10 @@ Logs are read with ``SafeUnpickler`` (numpy arrays and builtins only).
 from __future__ import annotations
 
 import functools
+import math
 import os
 import pickle
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -274,20 +275,107 @@ def _command(f: dict, where) -> Command:
     return Command(int(np.argmax(onehot)))
 
 
-def write_navsim_submission(path: str | os.PathLike, trajectories: dict[str, np.ndarray], team_name: str = "united",
-                            authors: list[str] | None = None, email: str = "", institution: str = "",
-                            country: str = "") -> None:
-    """NAVSIM leaderboard pickle: the metadata keys of navsim's ``run_create_submission_pickle`` and
-    ``predictions = [{token: {"poses": (8, 3) x, y, yaw, "time_horizon": 4.0, "interval_length": 0.5}}]``.
-    navsim's ``Trajectory`` class is not installable here, so poses are plain arrays (wrap them in
-    ``Trajectory(poses, TrajectorySampling(time_horizon=4, interval_length=0.5))`` where navsim is installed)."""
-    preds = {}
+# ---------------------------------------------------------------- leaderboard submission
+
+# Where navsim's submission pickle records its trajectory classes (pickle stores a class by module and name).
+TRAJECTORY_CLASS = ("navsim.common.dataclasses", "Trajectory")
+SAMPLING_CLASS = ("nuplan.planning.simulation.trajectory.trajectory_sampling", "TrajectorySampling")
+# navsim's submission layouts: v1.1 run_create_submission_pickle.py and main's two-stage one (NAVSIM v2)
+PREDICTION_KEYS = {"v1": ("predictions",), "v2": ("first_stage_predictions", "second_stage_predictions")}
+NAVSIM_INTERVAL = 0.5  # s between poses (navsim.common.dataclasses.NAVSIM_INTERVAL_LENGTH)
+
+
+@dataclass
+class TrajectorySampling:
+    """Stand-in of nuPlan's ``TrajectorySampling`` (same fields; two of the three given, the third deduced)."""
+
+    num_poses: int | None = None
+    time_horizon: float | None = None
+    interval_length: float | None = None
+
+    def __post_init__(self) -> None:
+        n, horizon, dt = self.num_poses, self.time_horizon, self.interval_length
+        if sum(v is not None for v in (n, horizon, dt)) < 2:
+            raise ValueError(f"TrajectorySampling needs two of num_poses, time_horizon, interval_length, got {self}")
+        horizon = float(horizon) if horizon is not None else n * float(dt)
+        dt = float(dt) if dt is not None else horizon / n
+        n = n if n is not None else round(horizon / dt)
+        if not math.isclose(n, horizon / dt, abs_tol=1e-10):
+            raise ValueError(f"TrajectorySampling: time_horizon {horizon} is not num_poses {n} x interval {dt}")
+        self.num_poses, self.time_horizon, self.interval_length = n, horizon, dt
+
+
+@dataclass
+class Trajectory:
+    """Stand-in of navsim's ``Trajectory``: (num_poses, 3) x, y, heading in the current rear-axle frame."""
+
+    poses: np.ndarray
+    trajectory_sampling: TrajectorySampling = field(
+        default_factory=lambda: TrajectorySampling(time_horizon=4, interval_length=NAVSIM_INTERVAL))
+
+    def __post_init__(self) -> None:
+        if self.poses.shape != (self.trajectory_sampling.num_poses, 3):
+            raise ValueError(f"Trajectory: poses of shape {self.poses.shape}, its sampling has "
+                             f"{self.trajectory_sampling.num_poses} poses of (x, y, heading)")
+
+
+STANDINS = {Trajectory: TRAJECTORY_CLASS, TrajectorySampling: SAMPLING_CLASS}
+
+
+def trajectory_classes() -> tuple[type, type]:
+    """(Trajectory, TrajectorySampling): navsim's and nuPlan's own where installed, else the stand-ins above."""
+    try:
+        from navsim.common.dataclasses import Trajectory as trajectory
+        from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling as sampling
+    except ImportError:
+        return Trajectory, TrajectorySampling
+    return trajectory, sampling
+
+
+class _SubmissionPickler(pickle._Pickler):
+    """Writes the stand-ins under navsim's / nuPlan's module paths (the standard pickler refuses a class it cannot
+    import there), so the file unpickles into navsim's own classes; any other object pickles as usual."""
+
+    def save_global(self, obj, name=None):
+        if obj not in STANDINS:
+            return super().save_global(obj, name)
+        module, qualname = STANDINS[obj]
+        self.save(module)
+        self.save(qualname)
+        self.write(pickle.STACK_GLOBAL)
+        self.memoize(obj)
+
+
+def navsim_trajectories(trajectories: dict[str, np.ndarray], stage: str = "submission") -> dict:
+    """token -> navsim ``Trajectory`` of 8 poses at 0.5 s; ValueError naming the token of a bad one."""
+    trajectory, sampling = trajectory_classes()
+    out = {}
     for token, traj in trajectories.items():
         traj = np.asarray(traj, np.float32)
         if traj.shape != (EGO_FUTURE_STEPS, 3) or not np.isfinite(traj).all():
-            raise ValueError(f"submission token {token}: trajectory must be finite (8, 3), got {traj.shape}")
-        preds[str(token)] = {"poses": traj, "time_horizon": 4.0, "interval_length": 0.5}
+            raise ValueError(f"{stage} token {token}: trajectory must be finite (8, 3), got {traj.shape}")
+        out[str(token)] = trajectory(traj, sampling(num_poses=EGO_FUTURE_STEPS, interval_length=NAVSIM_INTERVAL))
+    return out
+
+
+def write_navsim_submission(path: str | os.PathLike, trajectories: dict[str, np.ndarray], version: str = "v1",
+                            second_stage: dict[str, np.ndarray] | None = None, team_name: str = "united",
+                            authors: list[str] | None = None, email: str = "", institution: str = "",
+                            country: str = "") -> None:
+    """NAVSIM leaderboard pickle as navsim's ``run_create_submission_pickle`` writes it: its metadata keys and
+    ``predictions = [{token: Trajectory}]`` (v1), or the first and second stage predictions of NAVSIM v2's
+    two-stage splits, the second stage over their synthetic scenes (``second_stage``, required for v2). The
+    trajectories are navsim's ``Trajectory`` objects with nuPlan's ``TrajectorySampling`` (4 s at 0.5 s); without
+    navsim installed the stand-ins are recorded under navsim's class paths, so the file needs navsim to be read."""
+    if version not in PREDICTION_KEYS:
+        raise ValueError(f"submission version must be one of {sorted(PREDICTION_KEYS)}, got {version!r}")
+    stages = [trajectories] if version == "v1" else [trajectories, second_stage]
+    if stages[-1] is None:
+        raise ValueError("a NAVSIM v2 submission needs second_stage: the trajectories on the synthetic scenes of "
+                         "the two-stage split, which NavsimSource does not serve; create it with navsim's "
+                         "run_create_submission_pickle.py and united.agents.navsim.UniTeDAgent (data/README.md)")
     payload = {"team_name": team_name, "authors": authors or [], "email": email, "institution": institution,
-               "country / region": country, "predictions": [preds]}
+               "country / region": country}
+    payload.update({key: [navsim_trajectories(preds, key)] for key, preds in zip(PREDICTION_KEYS[version], stages)})
     with open(path, "wb") as fh:
-        pickle.dump(payload, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        _SubmissionPickler(fh, protocol=4).dump(payload)
