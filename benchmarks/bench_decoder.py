@@ -5,7 +5,12 @@ For each paradigm: median wall time of forward + backward over `--repeats` runs 
 the criterion alone on the same outputs, and the ratio to the full UniTeD setting (unified, diffusion, TTM).
 History frames (T - 1) run under no_grad to fill the memory, so memory "off" also skips them.
 
+`--baseline REV` instead times the training step (forward + backward) of the full UniTeD at the CPU default's
+geometry (the `cpu` preset with its anchor counts, 6 views at 64x128, batch 8, T = 2) for the working tree and for
+the model package of git revision REV, interleaved round by round in one run.
+
     .venv/bin/python benchmarks/bench_decoder.py --repeats 3
+    .venv/bin/python benchmarks/bench_decoder.py --baseline HEAD~1 --repeats 5
 """
 
 from __future__ import annotations
@@ -19,9 +24,10 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "model"))
+from bench_model import load_baseline  # noqa: E402
 from test_united import COUNTS, make_anchors, make_batch, paradigm_kwargs, paradigm_specs  # noqa: E402
 
-from united.model import UniTeD  # noqa: E402
+from united.model import UniTeD, get_preset  # noqa: E402
 
 
 def median_time(fn, repeats: int) -> float:
@@ -34,14 +40,58 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def cpu_default_batch(batch: int, frames: int, views: int = 6, hw: tuple[int, int] = (64, 128)) -> dict:
+    """The test batch at the CPU default's image size, intrinsics scaled with it."""
+    out = make_batch(B=batch, T=frames, num_views=views)
+    scale = hw[1] / out["image_hw"][1]
+    out["img"] = torch.randn(batch, frames, views, 3, *hw, generator=torch.Generator().manual_seed(0))
+    out["ego2img"][..., :2, :] *= scale
+    out["image_hw"] = hw
+    return out
+
+
+def versus_baseline(rev: str, repeats: int, batch: int, frames: int) -> None:
+    data = cpu_default_batch(batch, frames)
+    counts = get_preset("cpu")["anchor_counts"]
+    steps = {}
+    for name, cls in (("current", UniTeD), (f"baseline {rev}", load_baseline(rev))):
+        torch.manual_seed(0)
+        model = cls.from_preset("cpu", anchors=make_anchors(counts))
+
+        def step(model=model):
+            model.zero_grad()
+            model(data)["loss"].backward()
+
+        step()  # warm-up
+        steps[name] = step
+    times = {name: [] for name in steps}
+    for r in range(repeats):
+        for name in list(steps)[r % 2:] + list(steps)[:r % 2]:
+            start = time.perf_counter()
+            steps[name]()
+            times[name].append(time.perf_counter() - start)
+        print(f"  round {r + 1}: " + ", ".join(f"{n} {1e3 * t[-1]:.0f} ms" for n, t in times.items()), flush=True)
+    print(f"cpu preset, anchors {counts}, 6 views 64x128, B={batch}, T={frames}, {torch.get_num_threads()} threads")
+    print("| model | train step (ms, median) | steps/s |\n|---|---|---|")
+    for name, t in times.items():
+        print(f"| {name} | {1e3 * statistics.median(t):.0f} | {1 / statistics.median(t):.2f} |")
+    ratios = [c / b for c, b in zip(*times.values())]
+    print(f"current / baseline: {statistics.median(ratios):.2f} (per-round median)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--batch", type=int, default=2)
-    parser.add_argument("--frames", type=int, default=4, help="T = n_hist + 1")
+    parser.add_argument("--batch", type=int, default=None, help="default: 2, or 8 with --baseline")
+    parser.add_argument("--frames", type=int, default=None, help="T = n_hist + 1 (default: 4, or 2 with --baseline)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--baseline", default=None, metavar="REV", help="training step vs the model at git REV")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.baseline:
+        versus_baseline(args.baseline, args.repeats, args.batch or 8, args.frames or 2)
+        return
+    args.batch, args.frames = args.batch or 2, args.frames or 4
     batch = make_batch(B=args.batch, T=args.frames)
     rows = []
     for name, spec in paradigm_specs().items():

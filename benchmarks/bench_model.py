@@ -11,21 +11,36 @@ affects them alike; the ratios t(2)/t(1), t(5)/t(1) are those of the medians of 
 Image features are reused by every step, so an extra step costs only the decoder: t(n)/t(1) falls below the
 paper's ratios (RTX 4090) where the backbone dominates, as at the paper's 640x352 input.
 
+Decoder efficiency: the step's FLOPs (torch.utils.flop_counter), the fp32 matmul peak of this machine (a 2048^2
+matmul in the same run), and the matmul ops' own share (profiler self time of addmm / mm / bmm / SDPA against
+their FLOPs). `--baseline REV` builds the model package of git revision REV beside the working tree's (same seed,
+same inputs) and times the two decoder steps interleaved, round by round, with the end-to-end rounds of both.
+
     .venv/bin/python benchmarks/bench_model.py --image-hw 176 320 --repeats 5
+    .venv/bin/python benchmarks/bench_model.py --baseline HEAD~1 --repeats 5
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from united.model.united import UniTeD
 
+ROOT = Path(__file__).resolve().parents[1]
+MATMUL_OPS = ("addmm", "mm", "bmm", "baddbmm", "_scaled_dot_product_flash_attention_for_cpu",
+              "_scaled_dot_product_flash_attention", "_scaled_dot_product_efficient_attention")
 PAPER_MS = {1: 95.6, 2: 155.3, 5: 341.5}  # UniTeD paper, RTX 4090, frame latency per number of steps
 
 
@@ -107,60 +122,147 @@ def end_to_end_ms(model: UniTeD, frame: dict, memory, steps: tuple[int, ...], wa
     return {n: statistics.median(v) for n, v in times.items()}
 
 
+def load_baseline(rev: str):
+    """The UniTeD class of `src/united/model` at git revision `rev`: the package is copied into a temporary folder
+    as `united_baseline` with its imports rewritten, so both versions run side by side in this process."""
+    files = subprocess.run(["git", "ls-tree", "--name-only", rev, "src/united/model/"], cwd=ROOT, check=True,
+                           capture_output=True, text=True).stdout.split()
+    if not files:
+        raise SystemExit(f"--baseline {rev}: no src/united/model/ at that revision")
+    package = Path(tempfile.mkdtemp()) / "united_baseline"
+    package.mkdir()
+    for file in files:
+        text = subprocess.run(["git", "show", f"{rev}:{file}"], cwd=ROOT, check=True, capture_output=True,
+                              text=True).stdout
+        (package / Path(file).name).write_text(text.replace("united.model", "united_baseline"))
+    sys.path.insert(0, str(package.parent))
+    return importlib.import_module("united_baseline.united").UniTeD
+
+
+def matmul_peak_gflops(repeats: int = 5, n: int = 2048) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2 * n ** 3 / statistics.median(times) / 1e9
+
+
+def flop_profile(fn) -> dict[str, float]:
+    """GFLOP of one call, and of its matmul ops with their profiler self time (s)."""
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    flops = {str(op).split(".")[-1]: f for op, f in counter.get_flop_counts()["Global"].items()}
+    with torch.profiler.profile() as prof:
+        fn()
+    matmul_s = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key.split("::")[-1] in MATMUL_OPS) / 1e6
+    return {"gflop": counter.get_total_flops() / 1e9, "matmul_s": matmul_s,
+            "matmul_gflop": sum(f for op, f in flops.items() if op in MATMUL_OPS) / 1e9}
+
+
+class Rig:
+    """One model (current or baseline) with a full memory queue and the prepared frame of the paper benchmark."""
+
+    def __init__(self, cls, hw: tuple[int, int]):
+        torch.manual_seed(0)
+        self.model = cls.from_preset("paper", anchors=synthetic_anchors(np.random.default_rng(0)), image_hw=hw).eval()
+        model, views = self.model, self.model.num_views
+        self.memory, self.hw = model.new_memory(), hw
+        batch = make_batch(views, hw, 0)
+        self.frame = model.frame_inputs(batch, model.extract(batch["img"])[0], 0)
+        model.diffusion.set_timesteps(2)
+        for i in range(model.queue_len):  # streaming frames fill the queue
+            model.predict(make_batch(views, hw, i), self.memory)
+        self.current = make_batch(views, hw, model.queue_len)  # the frame after the queue-filling ones
+        readout = self.memory.read(self.current["ego2global"][:, -1], self.current["timestamp"][:, -1])
+        x = {k: model.prior(k)[None] for k in model.tasks}
+        t = torch.full((1,), model.diffusion.infer_start)
+        self.step = lambda: model.decode_pass(x, t, self.frame, readout)
+
+
+def interleaved_ms(fns: dict, warmup: int, repeats: int) -> dict[str, list[float]]:
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times = {name: [] for name in fns}
+    for r in range(repeats):
+        for name in list(fns)[r % len(fns):] + list(fns)[:r % len(fns)]:
+            start = time.perf_counter()
+            fns[name]()
+            times[name].append((time.perf_counter() - start) * 1e3)
+        print(f"  decoder step round {r + 1}: " + ", ".join(f"{n} {t[-1]:.0f}" for n, t in times.items()) + " ms",
+              flush=True)
+    return times
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--image-hw", type=int, nargs=2, default=(352, 640), metavar=("H", "W"))
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument("--baseline", default=None, metavar="REV", help="also time the model package of git REV")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    torch.manual_seed(0)
     hw = tuple(args.image_hw)
-    model = UniTeD.from_preset("paper", anchors=synthetic_anchors(np.random.default_rng(0)), image_hw=hw).eval()
-    views = model.num_views
+    rigs = {"current": Rig(UniTeD, hw)}
+    if args.baseline:
+        rigs[f"baseline {args.baseline}"] = Rig(load_baseline(args.baseline), hw)
+    model = rigs["current"].model
     counts = {t: model.num_anchors(t) for t in model.tasks}
-    print(f"UniTeD paper preset: {views} views at {hw[0]}x{hw[1]}, anchors {counts}, "
+    print(f"UniTeD paper preset: {model.num_views} views at {hw[0]}x{hw[1]}, anchors {counts}, "
           f"{sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters, {torch.get_num_threads()} threads")
 
-    results = {}
+    results, efficiency = {}, {}
     with torch.inference_mode():
-        memory, frame_id = model.new_memory(), iter(range(10 ** 6))
-
-        def predict_frame():  # one streaming frame; the queue fills after the first frames
-            model.predict(make_batch(views, hw, next(frame_id)), memory)
-
-        batch = make_batch(views, hw, 0)
-        results["backbone + FPN / frame"] = median_ms("backbone", lambda: model.extract(batch["img"]),
-                                                      args.warmup, args.repeats)
-        feats = model.extract(batch["img"])[0]
-        frame = model.frame_inputs(batch, feats, 0)
-        model.diffusion.set_timesteps(2)
-        for _ in range(model.queue_len):
-            predict_frame()
-        current = make_batch(views, hw, model.queue_len)  # the frame after the queue-filling ones (prepared once)
-        readout = memory.read(current["ego2global"][:, -1], current["timestamp"][:, -1])  # full history
-        x = {k: model.prior(k)[None] for k in model.tasks}
-        t = torch.full((1,), model.diffusion.infer_start)
-        results["decoder / denoising step"] = median_ms("decoder step", lambda: model.decode_pass(x, t, frame, readout),
-                                                        args.warmup, args.repeats)
+        img = rigs["current"].current["img"]
+        results["backbone + FPN / frame"] = median_ms("backbone", lambda: model.extract(img), args.warmup,
+                                                      args.repeats)
+        steps = interleaved_ms({name: rig.step for name, rig in rigs.items()}, args.warmup, args.repeats)
+        for name, times in steps.items():
+            results[f"decoder / denoising step ({name})"] = statistics.median(times)
+        peak = matmul_peak_gflops()
+        for name, rig in rigs.items():
+            efficiency[name] = flop_profile(rig.step)
         spatial = model.decoders[0].blocks[0].spatial_attn
         q = torch.randn(1, counts["agent"], model.dim)
         centres = model.anchor("agent")[None, :, :3]  # (1, Na, 3)
         boxes7 = torch.cat([centres, torch.tensor([4.5, 2.0, 1.6, 0.0]).expand(1, counts["agent"], 4)], -1)
         kp = spatial.keypoints["agent"](boxes7, q)  # (1, Na, 7 + learnable, 3)
         results[f"spatial attn, {counts['agent']} agent queries x {kp.shape[2]} kp"] = median_ms(
-            "spatial attn", lambda: spatial.deform(q, [kp], frame["views"]), args.warmup, args.repeats)
-        results.update(end_to_end_ms(model, current, memory, (1, 2, 5), args.warmup, args.repeats))
+            "spatial attn", lambda: spatial.deform(q, [kp], rigs["current"].frame["views"]), args.warmup,
+            args.repeats)
+        end_to_end = {name: end_to_end_ms(rig.model, rig.current, rig.memory, (1, 2, 5), args.warmup, args.repeats)
+                      for name, rig in rigs.items()}
 
     print(f"\n| quantity | CPU ms (median of {args.repeats}) |\n|---|---|")
     for name, ms in results.items():
-        label = f"end-to-end frame latency, {name} step{'s' if name > 1 else ''}" if isinstance(name, int) else name
-        print(f"| {label} | {ms:.1f} |")
-    print("\n| ratio | ours (CPU) | paper (RTX 4090) |\n|---|---|---|")
+        print(f"| {name} | {ms:.1f} |")
+    for name, e2e in end_to_end.items():
+        for n, ms in e2e.items():
+            print(f"| end-to-end frame latency, {n} step{'s' if n > 1 else ''} ({name}) | {ms:.1f} |")
+    backbone = results["backbone + FPN / frame"]
+    print(f"\nfp32 matmul peak (2048^2, this run): {peak:.0f} GFLOP/s")
+    print("\n| decoder step | ms | / backbone | GFLOP | % of peak | matmul GFLOP | matmul % of peak in its own time |")
+    print("|---|---|---|---|---|---|---|")
+    for name, e in efficiency.items():
+        ms = results[f"decoder / denoising step ({name})"]
+        print(f"| {name} | {ms:.0f} | {ms / backbone:.2f} | {e['gflop']:.1f} | "
+              f"{100 * e['gflop'] / (ms / 1e3) / peak:.0f} | {e['matmul_gflop']:.1f} | "
+              f"{100 * e['matmul_gflop'] / e['matmul_s'] / peak:.0f} |")
+    if args.baseline:
+        base = steps[f"baseline {args.baseline}"]
+        ratios = [c / b for c, b in zip(steps["current"], base)]
+        print(f"\ncurrent / baseline decoder step: {statistics.median(steps['current']) / statistics.median(base):.2f}"
+              f" (per-round median {statistics.median(ratios):.2f})")
+    print("\n| ratio | " + " | ".join(f"{name} (CPU)" for name in end_to_end) + " | paper (RTX 4090) |")
+    print("|---|" + "---|" * len(end_to_end) + "---|")
     for n in (2, 5):
-        print(f"| t({n})/t(1) | {results[n] / results[1]:.2f} | {PAPER_MS[n] / PAPER_MS[1]:.2f} |")
+        print(f"| t({n})/t(1) | " + " | ".join(f"{e[n] / e[1]:.2f}" for e in end_to_end.values())
+              + f" | {PAPER_MS[n] / PAPER_MS[1]:.2f} |")
 
 
 if __name__ == "__main__":

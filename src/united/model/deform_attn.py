@@ -92,14 +92,14 @@ def bilinear_gather(rows: torch.Tensor, level_shapes: tuple[tuple[int, int], ...
     xy = loc[:, None] * hw.flip(-1).to(loc.dtype) - 0.5  # (S, L, 2) pixel coordinates; pixel centres at integers
     corner = xy.detach().floor()[:, :, None] + xy.new_tensor(CORNERS)                   # (S, L, 4, 2)
     bilinear = (1 - (xy[:, :, None] - corner).abs()).prod(-1)  # (S, L, 4); gradient to loc
-    cx, cy = corner.long().unbind(-1)
+    cx, cy = corner.int().unbind(-1)  # int32 indices: half the index traffic (the table has < 2^31 rows)
     inside = (cx >= 0) & (cx < w_l) & (cy >= 0) & (cy < h_l)
     start = torch.tensor(level_start, device=loc.device)[:, None]
     row = start + image[:, None, None] * (h_l * w_l) + cy.clamp(min=0).minimum(h_l - 1) * w_l + \
         cx.clamp(min=0).minimum(w_l - 1)                                                 # (S, L, 4)
-    head = torch.arange(m, device=loc.device)[:, None, None]
-    idx = row[:, None] * m + head                                                        # (S, M, L, 4)
-    wgt = weights.transpose(1, 2)[..., None] * (bilinear * inside)[:, None]              # (S, M, L, 4)
+    head = torch.arange(m, device=loc.device, dtype=torch.int32)[:, None, None]
+    idx = (row * m).int()[:, None] + head                                                # (S, M, L, 4)
+    wgt = (bilinear * inside)[:, None] * weights.transpose(1, 2).contiguous()[..., None]  # (S, M, L, 4)
     out = F.embedding_bag(idx.view(s * m, n_lvl * 4), rows.view(-1, rows.shape[1] // m), mode="sum",
                           per_sample_weights=wgt.reshape(s * m, n_lvl * 4))
     return out.view(s, rows.shape[1])
@@ -189,7 +189,7 @@ class SpatialDeformableAttention(nn.Module):
         points = torch.cat([k.flatten(1, 2) for k in keypoints], 1)                     # (B, P, 3)
         per_query = torch.cat([torch.full((k.shape[1],), k.shape[2], device=query.device) for k in keypoints])
         owner = torch.arange(n, device=query.device).repeat_interleave(per_query)        # (P,) query of each point
-        point_logits, log_z = self.point_logits(query, keypoints, owner, views)         # (B, P, L, M), (B, N, M)
+        point_logits, log_z = self.point_logits(query, keypoints, views)                # (B, P, L, M), (B, N, M)
         loc, valid = project(points, views.projection, self.min_depth)                  # (B, V, P, 2), (B, V, P)
         bi, vi, pi = valid.nonzero(as_tuple=True)                                       # the S valid samples
         image, sample_loc = bi * v + vi, loc[bi, vi, pi]
@@ -202,21 +202,22 @@ class SpatialDeformableAttention(nn.Module):
         out = query.new_zeros(b * n, c).index_add_(0, query_row, gathered)  # sum views and keypoints per query
         return self.dropout(self.output_proj(out.view(b, n, c)))
 
-    def point_logits(self, query, keypoints, owner, views) -> tuple[torch.Tensor, torch.Tensor]:
+    def point_logits(self, query, keypoints, views) -> tuple[torch.Tensor, torch.Tensor]:
         """-> point logits (B, P, L, M) of every keypoint and the softmax normaliser log Z (B, N, M) over all
         V*L*K (view, level, keypoint) entries of each query. The logits are a sum of a point term and a camera
         term, so log Z = logsumexp_l(lse_k(point) + lse_v(camera)) without the dense (B, V, N, K, L, M) tensor."""
         b = query.shape[0]
         n_lvl, m = self.num_levels, self.num_heads
-        point = torch.cat([torch.cat([k / self.position_scale, k - k.mean(2, keepdim=True)], -1).flatten(1, 2)
-                           for k in keypoints], 1)                                       # (B, P, 6)
-        hidden = self.point_embed(point)
-        hidden += query[:, owner]
-        logits = self.weights_fc(hidden.relu_()).view(b, -1, n_lvl, m)                   # (B, P, L, M)
-        per_group = logits.split([k.shape[1] * k.shape[2] for k in keypoints], 1)
-        point_lse = torch.cat([g.unflatten(1, k.shape[1:3]).logsumexp(2) for g, k in zip(per_group, keypoints)], 1)
+        logits, point_lse = [], []
+        for q, k in zip(query.split([k.shape[1] for k in keypoints], 1), keypoints):
+            point = torch.cat([k / self.position_scale, k - k.mean(2, keepdim=True)], -1)  # (B, N_g, K_g, 6)
+            hidden = self.point_embed(point)
+            hidden += q[:, :, None]  # broadcast per query, no (B, P, C) gather of the queries
+            logits.append(self.weights_fc(hidden.relu_()).view(b, -1, k.shape[2], n_lvl, m))
+            point_lse.append(logits[-1].logsumexp(2))                                  # (B, N_g, L, M)
         cam_lse = views.camera_embedding(self.camera_embed).view(b, -1, n_lvl, m).logsumexp(1)  # (B, L, M)
-        return logits, (point_lse + cam_lse[:, None]).logsumexp(2)
+        log_z = (torch.cat(point_lse, 1) + cam_lse[:, None]).logsumexp(2)
+        return torch.cat([g.flatten(1, 2) for g in logits], 1), log_z
 
     @staticmethod
     def _memory_order(image: torch.Tensor, loc: torch.Tensor, finest_hw: tuple[int, int]) -> torch.Tensor:
