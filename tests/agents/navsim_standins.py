@@ -11,7 +11,6 @@ import sys
 import types
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import List, Optional, Union
 
 import cv2
 import numpy as np
@@ -22,9 +21,9 @@ SAMPLING = "nuplan.planning.simulation.trajectory.trajectory_sampling"
 
 @dataclass
 class TrajectorySampling:
-    num_poses: Optional[int] = None
-    time_horizon: Optional[float] = None
-    interval_length: Optional[float] = None
+    num_poses: int | None = None
+    time_horizon: float | None = None
+    interval_length: float | None = None
 
     def __post_init__(self) -> None:
         if self.time_horizon:
@@ -52,7 +51,7 @@ class TrajectorySampling:
 @dataclass
 class Trajectory:
     poses: np.ndarray
-    trajectory_sampling: TrajectorySampling = TrajectorySampling(time_horizon=4, interval_length=0.5)
+    trajectory_sampling: TrajectorySampling = TrajectorySampling(time_horizon=4, interval_length=0.5)  # noqa: RUF009
 
     def __post_init__(self):
         assert self.poses.ndim == 2
@@ -62,17 +61,17 @@ class Trajectory:
 
 @dataclass
 class SensorConfig:
-    cam_f0: Union[bool, List[int]]
-    cam_l0: Union[bool, List[int]]
-    cam_l1: Union[bool, List[int]]
-    cam_l2: Union[bool, List[int]]
-    cam_r0: Union[bool, List[int]]
-    cam_r1: Union[bool, List[int]]
-    cam_r2: Union[bool, List[int]]
-    cam_b0: Union[bool, List[int]]
-    lidar_pc: Union[bool, List[int]]
+    cam_f0: bool | list[int]
+    cam_l0: bool | list[int]
+    cam_l1: bool | list[int]
+    cam_l2: bool | list[int]
+    cam_r0: bool | list[int]
+    cam_r1: bool | list[int]
+    cam_r2: bool | list[int]
+    cam_b0: bool | list[int]
+    lidar_pc: bool | list[int]
 
-    def get_sensors_at_iteration(self, iteration: int) -> List[str]:
+    def get_sensors_at_iteration(self, iteration: int) -> list[str]:
         out = []
         for name, include in asdict(self).items():
             if (isinstance(include, bool) and include) or (isinstance(include, list) and iteration in include):
@@ -82,12 +81,12 @@ class SensorConfig:
 
 @dataclass
 class Camera:
-    image: Optional[np.ndarray] = None
-    sensor2lidar_rotation: Optional[np.ndarray] = None
-    sensor2lidar_translation: Optional[np.ndarray] = None
-    intrinsics: Optional[np.ndarray] = None
-    distortion: Optional[np.ndarray] = None
-    camera_path: Optional[Path] = None
+    image: np.ndarray | None = None
+    sensor2lidar_rotation: np.ndarray | None = None
+    sensor2lidar_translation: np.ndarray | None = None
+    intrinsics: np.ndarray | None = None
+    distortion: np.ndarray | None = None
+    camera_path: Path | None = None
 
 
 @dataclass
@@ -104,8 +103,8 @@ class Cameras:
 
 @dataclass
 class Lidar:
-    lidar_pc: Optional[np.ndarray] = None
-    lidar_path: Optional[Path] = None
+    lidar_pc: np.ndarray | None = None
+    lidar_path: Path | None = None
 
 
 @dataclass
@@ -119,9 +118,9 @@ class EgoStatus:
 
 @dataclass
 class AgentInput:
-    ego_statuses: List[EgoStatus]
-    cameras: List[Cameras]
-    lidars: List[Lidar]
+    ego_statuses: list[EgoStatus]
+    cameras: list[Cameras]
+    lidars: list[Lidar]
 
 
 def relative_se2(origin: np.ndarray, poses: np.ndarray) -> np.ndarray:

@@ -147,8 +147,12 @@ class PlanFollower:
         self.points_world = to_world(plan.aim_points(), pose)
         self.speed_target = plan.desired_speed()
 
-    def command(self, pose: np.ndarray, speed: float) -> EgoControl:
+    def control(self, pose: np.ndarray, speed: float) -> VehicleControl:
+        """The CARLA-style control at ``pose`` (world x, y, yaw) and ``speed`` (m/s)."""
         if self.points_world is None:
-            raise RuntimeError("PlanFollower.command before any set_plan")
+            raise RuntimeError("PlanFollower.control before any set_plan")
         self.last = self.controller.control(to_local(self.points_world, pose), self.speed_target, speed)
-        return to_ego_control(self.last, speed)
+        return self.last
+
+    def command(self, pose: np.ndarray, speed: float) -> EgoControl:
+        return to_ego_control(self.control(pose, speed), speed)

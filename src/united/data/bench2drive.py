@@ -61,6 +61,11 @@ ANNO_KEYS = ("speed", "acceleration", "command_near", "bounding_boxes", "sensors
 BOX_KEYS = ("class", "id", "location", "center", "extent")
 
 
+def camera_to_ego(cam2ego_ue4) -> np.ndarray:
+    """(4, 4) OpenCV camera -> our ego axes, from the collector's UE4 camera -> CARLA ego matrix."""
+    return L @ np.asarray(cam2ego_ue4, np.float64) @ CV_TO_UE4
+
+
 def carla_yaw(deg: float) -> float:
     """CARLA yaw (degrees, left-handed) -> our yaw (radians, counter-clockwise)."""
     return float(wrap_angle(-np.deg2rad(deg)))
@@ -202,7 +207,7 @@ class Bench2DriveSource(SkippingSource):
         images = np.stack([read_image(p, f"camera/rgb_{c[4:].lower()}") for p, c in zip(paths, CAMERAS)]) \
             if with_images else None
         size = images.shape[1:3] if images is not None else jpeg_hw(paths[0])
-        cam2ego = np.stack([L @ np.asarray(c["cam2ego"], np.float64) @ CV_TO_UE4 for c in cams])
+        cam2ego = np.stack([camera_to_ego(c["cam2ego"]) for c in cams])
         return Cameras(CAMERAS, np.stack([np.asarray(c["intrinsic"], np.float32) for c in cams]),
                        cam2ego.astype(np.float32), tuple(int(s) for s in size), images, paths)
 
