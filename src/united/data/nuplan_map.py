@@ -26,8 +26,15 @@ Per frame, in the SE(2) ego frame navsim uses (``convert_absolute_to_relative_*_
   ``crosswalk``, ``carpark``, ``red_light`` (connectors red in the frame's ``traffic_lights``);
 * centrelines with their roadblock ids and speed limits; on-route = every lane of a route roadblock
   (``_load_route_dicts`` of navsim's PDM planner and metric cache);
+* ``route_roadblock_ids``: the frame's ``roadblock_ids`` after PDM-Closed's route correction (``route_roadblock_
+  correction``, navsim pdm_planner/utils/route_utils.py, identical in v1.1 and main), which
+  ``PDMClosedPlanner.compute_planner_trajectory`` applies at its first iteration, i.e. once per metric-cache scene,
+  to the de-duplicated scene route at the rear axle; its on-route lanes are the metric cache's ``route_lane_ids``.
+  The roadblock graph is the devkit's: a roadblock's outgoing / incoming edges are the ``lane_group_connectors``
+  whose ``from_lane_group_fid`` / ``to_lane_group_fid`` it is, a connector's are its ``to`` / ``from`` lane group;
 * ``route``: PDM-Closed's centreline (``AbstractPDMPlanner._get_discrete_centerline``): from the starting lane,
-  Dijkstra over the on-route lanes to the last of the next 30 route roadblocks, the baselines concatenated whole.
+  Dijkstra over the on-route lanes (lane links: ``lane_connectors`` ``exit_lane_fid`` -> connector ->
+  ``entry_lane_fid``) to the last of the next 30 route roadblocks, the baselines concatenated whole.
 
 Vector-map GT (our choice; nuPlan has no MapTR GT): road_boundary = rings of the drivable union; lane_divider =
 ``boundaries`` lines whose midpoint is more than 0.5 m inside it; ped_crossing = crosswalk rings.
@@ -63,6 +70,11 @@ _ENVELOPE_BYTES = {0: 0, 1: 32, 2: 48, 3: 48, 4: 64}
 DIVIDER_INSET_M = 0.5
 QUERY_RADIUS_M = 100.0  # PDM's map_radius (a square patch, as get_proximal_map_objects)
 ROUTE_SEARCH_DEPTH = 30  # _get_discrete_centerline's search_depth (roadblocks ahead)
+# route_roadblock_correction / get_current_roadblock_candidates defaults
+BACKWARD_DEPTH, FORWARD_DEPTH = 15, 30  # roadblock BFS depths
+CANDIDATE_RADIUS_M = 1.0  # square patch around the rear axle
+HEADING_ERROR_MAX, DISPLACEMENT_ERROR_MAX = np.pi / 4, 3.0  # a lane that fits the ego pose
+LOOP_AREA_M2 = 1.0  # remove_route_loops: overlap of two route connectors that closes a loop
 
 
 def parse_gpkg_geometry(blob: bytes, where: str):
@@ -206,8 +218,22 @@ class NuplanMap:
         self.crosswalks = _layer(rows["crosswalk"], w["crosswalk"])
         self.boundaries = _layer(rows["boundary"], w["boundary"])
         self.drivable = [self.roadblocks, self.lanes, self.connectors, self.intersections, self.carparks]
-        self.block_ids = {int(i) for i in self.roadblocks.ids} | {
-            _int(r["fid"], f"{w['roadblock_connector']}.fid") for r in rows["roadblock_connector"]}
+        self.block_connectors = _layer(rows["roadblock_connector"], w["roadblock_connector"])
+        self.connector_blocks = {int(i) for i in self.block_connectors.ids}
+        self.block_ids = {int(i) for i in self.roadblocks.ids} | self.connector_blocks
+        self.block_polygon = {int(i): g for layer in (self.roadblocks, self.block_connectors)
+                              for i, g in zip(layer.ids, layer.geoms)}
+        self.incoming: dict[int, list[int]] = {}  # roadblock graph, edges in the layer's row order as the devkit
+        self.outgoing: dict[int, list[int]] = {}
+        for r in rows["roadblock_connector"]:
+            where = w["roadblock_connector"]
+            conn = _int(r["fid"], f"{where}.fid")
+            src = _int(r["from_lane_group_fid"], f"{where}.from_lane_group_fid")
+            dst = _int(r["to_lane_group_fid"], f"{where}.to_lane_group_fid")
+            self.outgoing.setdefault(src, []).append(conn)
+            self.incoming.setdefault(dst, []).append(conn)
+            self.incoming[conn], self.outgoing[conn] = [src], [dst]
+        self._searches: dict[tuple, list[int] | None] = {}  # BFS results: routes repeat from frame to frame
         self.baselines: dict[int, np.ndarray] = {}
         for r in rows["baseline_path"]:
             key = "lane_fid" if r.get("lane_fid") is not None else "lane_connector_fid"
@@ -246,6 +272,8 @@ class NuplanMap:
         g2e = np.linalg.inv(ego)
         centerlines = [transform_points(self.baselines[i], g2e).astype(np.float32) for i in ids]
         route_blocks = self._route_blocks(roadblock_ids, where)
+        if route_blocks:  # navsim filters out frames without a route; their neighbours keep the raw (empty) one
+            route_blocks = self.correct_route(ego, route_blocks)
         on_route = set(route_blocks)
         red = set(red_connector_ids)
         polygons = {
@@ -287,6 +315,103 @@ class NuplanMap:
             raise DataError(f"{where}: field 'roadblock_ids' has roadblock {missing[0]} that {self.path} does not "
                             f"have in '{LAYERS['roadblock']}' or '{LAYERS['roadblock_connector']}'")
         return blocks
+
+    # ------------------------------------------------------------ route correction (global frame)
+    def correct_route(self, ego: np.ndarray, route: list[int]) -> list[int]:
+        """navsim ``route_roadblock_correction`` at the SE(2) rear-axle pose ``ego``: (1) an ego off the route gets
+        the roadblocks from where it is to the route (backward search from the first route roadblock, else forward
+        to one of the first three, replacing the route up to it), (2) unlinked consecutive roadblocks get the
+        roadblocks between them, (3) the route is cut at the first connector overlapping an earlier one; then
+        de-duplicated as ``_load_route_dicts``."""
+        start, candidates = self._current_roadblock(ego, set(route))
+        route = list(route)
+        if start not in route:
+            path = self._search(route[0], candidates, BACKWARD_DEPTH, forward=False)
+            if path is not None:
+                route = path[:-1] + route
+            else:
+                path = self._search(start, route[:3], FORWARD_DEPTH, forward=True)
+                if path is not None:
+                    route = path + route[route.index(path[-1]) + 1:]
+        repaired = []
+        for a, b in zip(route, route[1:] + [None]):
+            repaired.append(a)
+            if b is not None and a not in self.incoming.get(b, []):
+                path = self._search(a, [b], FORWARD_DEPTH, forward=True)
+                repaired += path[1:-1] if path is not None else []  # empty when shorter than 3, as there
+        return list(dict.fromkeys(self._cut_loop(repaired)))
+
+    def _current_roadblock(self, ego: np.ndarray, on_route: set[int]) -> tuple[int, list[int]]:
+        """``get_current_roadblock_candidates``: roadblocks and connectors within the patch around the rear axle
+        (else the nearest of each layer); those with a lane whose nearest baseline point fits the pose, on-route
+        first; the best by that point's distance, else the roadblock whose lanes pass nearest."""
+        xy, yaw = ego[:2, 3], np.arctan2(ego[1, 0], ego[0, 0])
+        layers = (self.roadblocks, self.block_connectors)
+        patch = box(*(xy - CANDIDATE_RADIUS_M), *(xy + CANDIDATE_RADIUS_M))
+        found = [int(layer.ids[i]) for layer in layers for i in layer.near(patch)]
+        if not found:
+            found = [int(layer.ids[np.argmin(shapely.distance(layer.geoms, Point(*xy)))]) for layer in layers
+                     if len(layer.ids)]
+        fits: dict[bool, list[tuple[float, int]]] = {True: [], False: []}  # on route -> (distance, roadblock)
+        nearest = []  # per roadblock: the distance of its lane passing nearest
+        for block in found:
+            nearest.append(np.inf)
+            for lane in self.lanes_of.get(block, []):
+                if lane not in self.baselines:
+                    continue
+                line = self.baselines[lane]
+                d = np.linalg.norm(line - xy, axis=1)
+                k = int(np.argmin(d))
+                heading = abs(wrap_angle(_headings(line)[k] - yaw))
+                nearest[-1] = min(nearest[-1], d[k])
+                if heading < HEADING_ERROR_MAX and d[k] < DISPLACEMENT_ERROR_MAX:
+                    fits[block in on_route].append((d[k], block))
+        for on in (True, False):
+            if fits[on]:
+                return min(fits[on], key=lambda e: e[0])[1], [b for _, b in fits[on]]
+        return found[int(np.argmin(nearest))], found
+
+    def _search(self, start: int, targets: list[int], max_depth: int, forward: bool) -> list[int] | None:
+        """navsim ``BreadthFirstSearchRoadBlock.search``: roadblocks in driving order from ``start`` (forward) or
+        to it (backward) to the first target found, None without one within ``max_depth`` levels.
+
+        The official queue has no visited set, so a block enters a level once per way to it, and its parent is the
+        last block that queued it. Here each level holds a block once, in first-queued order (which target is met
+        first), with the rank of its last queueing (which parent is kept): the same paths without the blow-up."""
+        key = (start, tuple(sorted(set(targets))), max_depth, forward)
+        if key not in self._searches:
+            edges, goal = (self.outgoing if forward else self.incoming), set(targets)
+            level, parents, path = {start: 0}, [{start: None}], None
+            while level and len(parents) <= max_depth:  # len(parents): the level's depth
+                hit = next((b for b in level if b in goal), None)
+                if hit is not None:
+                    path = [hit]
+                    for parent in parents[:0:-1]:
+                        path.append(parent[path[-1]])
+                    path = path[::-1] if forward else path
+                    break
+                last, parent = {}, {}
+                for b, b_rank in level.items():
+                    for k, n in enumerate(edges.get(b, [])):
+                        if n not in last or (b_rank, k) > last[n]:
+                            last[n], parent[n] = (b_rank, k), b
+                rank = {n: r for r, n in enumerate(sorted(last, key=last.get))}
+                level = {n: rank[n] for n in last}  # first-queued order, last-queued rank
+                parents.append(parent)
+            self._searches[key] = path
+        return self._searches[key]
+
+    def _cut_loop(self, route: list[int]) -> list[int]:
+        """``remove_route_loops``: the route up to the first roadblock connector that overlaps an earlier route
+        connector by more than LOOP_AREA_M2 (loops close in intersections)."""
+        seen = []
+        for k, block in enumerate(route):
+            if block in self.connector_blocks:
+                polygon = self.block_polygon[block]
+                if any(shapely.intersection(polygon, p).area > LOOP_AREA_M2 for p in seen):
+                    return route[:k]
+                seen.append(polygon)
+        return route
 
     def _vector_lines(self, road, region) -> tuple[list[np.ndarray], list[int]]:
         rings = [np.asarray(r.coords)[:, :2] for p in getattr(road, "geoms", [road]) if not p.is_empty
