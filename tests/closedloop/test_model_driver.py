@@ -4,13 +4,12 @@ in both planning flavours, and drives a route to its end."""
 from __future__ import annotations
 
 from dataclasses import replace
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
 
+from tests.agents.tiny_model import HW, build_planner
 from united.agents.model import ModelPlanner, frame_batch
 from united.closedloop.agents import ModelDriver
 from united.closedloop.routes import build_route, synthetic_routes
@@ -18,9 +17,7 @@ from united.closedloop.runner import DriveSettings, drive_route
 from united.data.synthetic.groundtruth import SceneGroundTruth
 from united.data.synthetic.render import SceneRenderer
 from united.data.synthetic.rigs import rig_cameras
-from united.model import UniTeD
 
-HW = (32, 64)
 SPEC = synthetic_routes(120, 0, "val", 1, 20.0)[0]
 
 
@@ -34,19 +31,7 @@ def one_thread():
 
 
 def tiny_planner(flavour: str) -> ModelPlanner:
-    torch.manual_seed(0)
-    g = np.random.default_rng(0)
-    forward = lambda n, p, step: np.stack([np.outer(g.uniform(0.5, 1.5, n), np.arange(1, p + 1)) * step,
-                                           np.zeros((n, p))], -1).astype(np.float32)
-    agent = np.zeros((6, 11), np.float32)
-    agent[:, 3:6], agent[:, 7] = np.log([1.9, 4.5, 1.6]), 1.0
-    anchors = {"agent": agent, "map": forward(4, 20, 1.0) - [10, 0]}
-    anchors.update({"plan": forward(4, 8, 4.0)} if flavour == "trajectory" else
-                   {"path": forward(4, 20, 1.0), "traj": forward(4, 6, 4.0)})
-    net = UniTeD.from_preset("cpu", anchors=anchors, planning_flavour=flavour, dim=32, num_blocks=1, num_heads=4,
-                             num_views=6, image_hw=HW, backbone={"name": "resnet10t"},
-                             memory={"topk": {k: 2 for k in anchors}})
-    return ModelPlanner(SimpleNamespace(net=net), OmegaConf.create({"data": {"image_hw": list(HW)}}))
+    return build_planner(flavour, 6)
 
 
 def frames(n: int):
