@@ -221,6 +221,15 @@ def test_map_without_meta_crs_or_with_unknown_roadblock_is_an_error(data, tmp_pa
         nuplan.query(fx.ego2global_se2(0), ["10", "99"], [], where="log.pkl frame 7")
 
 
+@pytest.mark.parametrize("route", [["20", "11"], ["10", "11"]])  # starts ahead of the ego / lacks connector 20
+def test_route_is_corrected_as_pdm_closed(data, route):
+    """navsim route_roadblock_correction on the map's lane_group_connectors graph (goldens: test_pdm_golden_route)."""
+    m = NuplanMap(next(data["maps"].rglob("map.gpkg"))).query(fx.ego2global_se2(0), route, [])
+    assert m.route_roadblock_ids.tolist() == [10, 20, 11]
+    assert sorted(m.route_lane_ids.tolist()) == [1, 2, 3, 4, 100, 101]
+    np.testing.assert_allclose(m.route[[0, -1], 0], [-50, 150], atol=1e-3)  # lane 1 -> connector 100 -> lane 3
+
+
 def test_map_from_geopackage(source, scenes):
     m = source.load_frame(scenes[0], 3, with_images=False).map  # ego at road x = 7.5
     assert m.available and len(m.centerlines) == len(m.centerline_roadblock_ids) == len(m.centerline_speed_limits)

@@ -198,6 +198,9 @@ def _red_lights(frames: list[Frame], times: np.ndarray, grid: np.ndarray, center
                 ) -> tuple[list[np.ndarray], np.ndarray]:
     """On-route red lane connectors of every 2 Hz frame, active from that frame until the next one (on route by
     the current frame's roadblocks)."""
+    # MapData carries the corrected route only: navsim main's scoring observation takes the red lights by the raw
+    # route (MetricCacheProcessor._load_route_dicts), its PDM-Closed by the corrected one; they differ only where
+    # the correction adds or cuts a red connector's roadblock.
     cur_map = frames[0].map
     polys, owner = [], []
     for k, f in enumerate(frames):
