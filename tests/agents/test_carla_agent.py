@@ -177,6 +177,9 @@ def test_bad_sensors_and_checkpoints_are_named(agent, monkeypatch):
     data["CAM_BACK"] = (0, np.zeros((450, 800, 4), np.uint8))
     with pytest.raises(ValueError, match="sensor CAM_BACK: expected a \\(900, 1600, 4\\) uint8 BGRA image"):
         agent.run_step(data, 0.0)
+    agent.route.options = [4, 99, 99, 99]
+    with pytest.raises(ValueError, match="route RoadOption 99"):
+        agent.run_step(drive.input_data(0.0, 0, colour_images()), 0.0)
     monkeypatch.setattr(ModelPlanner, "from_checkpoint",
                         staticmethod(lambda path, device="cpu": build_planner("trajectory", 8)))
     with pytest.raises(ValueError, match="nav.ckpt: the model reads 8 cameras"):

@@ -178,7 +178,8 @@ class UniTeDCarlaAgent(AutonomousAgent):
 
     def setup(self, path_to_conf_file: str) -> None:
         self.track = Track.SENSORS
-        checkpoint, _, self.route_name = str(path_to_conf_file).partition("+")
+        checkpoint, _, name = str(path_to_conf_file).partition("+")
+        self.route_name = name or "route"
         self.planner = ModelPlanner.from_checkpoint(checkpoint, "cuda" if torch.cuda.is_available() else "cpu")
         if self.planner.net.num_views != len(CAMERAS):
             raise ValueError(f"{checkpoint}: the model reads {self.planner.net.num_views} cameras, the Bench2Drive rig "
@@ -202,15 +203,14 @@ class UniTeDCarlaAgent(AutonomousAgent):
         imu = np.asarray(input_data["IMU"][1], np.float64)
         compass, accel = (imu[-1], imu[:2]) if np.isfinite(imu[-1]) else (0.0, np.zeros(2))  # NaN in early ticks
         gnss = gps_to_location(lat, lon, self.lat_ref, self.lon_ref)
-        command = ROAD_OPTION.get(self.route.step(gnss))
-        if command is None:
-            raise ValueError(f"route point RoadOption {self.route.options[self.route.first + 1]} is not a CARLA "
-                             f"RoadOption ({sorted(ROAD_OPTION)})")
+        option = self.route.step(gnss)
+        if option not in ROAD_OPTION:
+            raise ValueError(f"route RoadOption {option} is not one of CARLA's ({sorted(ROAD_OPTION)})")
         yaw = carla_yaw(math.degrees(compass) - 90.0)  # compass: 0 north (-y in CARLA), clockwise
         x, y = gnss[0] - GNSS_X * math.cos(yaw), -gnss[1] - GNSS_X * math.sin(yaw)
         speed = float(input_data["SPEED"][1]["speed"])
         ego = EgoState(pose_matrix(x, y, yaw), np.array([speed, 0.0], np.float32),
-                       np.array([accel[0], -accel[1]], np.float32), command)
+                       np.array([accel[0], -accel[1]], np.float32), ROAD_OPTION[option])
         return np.array([x, y, yaw]), ego
 
     def run_step(self, input_data: dict, timestamp: float):
@@ -219,8 +219,8 @@ class UniTeDCarlaAgent(AutonomousAgent):
         pose, ego = self.ego_state(input_data)
         if timestamp >= self.next_plan - 1e-6:
             images = np.stack([camera_image(np.asarray(input_data[name][1]), name) for name in CAMERAS])
-            frame = sensor_frame(f"{self.route_name or 'route'}/{self.step:05d}", self.route_name or "route",
-                                 self.step, float(timestamp), rig_cameras(images), ego)
+            frame = sensor_frame(f"{self.route_name}/{self.step:05d}", self.route_name, self.step, float(timestamp),
+                                 rig_cameras(images), ego)
             self.follower.set_plan(self.planner.plan(frame), pose)
             self.next_plan, self.step = timestamp + FRAME_DT, self.step + 1
         return vehicle_control(self.follower.control(pose, float(ego.velocity[0])))
