@@ -26,8 +26,9 @@ def _rank() -> int:
 CLASS_CHOICES = ("all", "present")
 
 
-def class_mean_scores(res: dict, names: list[str], cfg: DetectionConfig = DetectionConfig()) -> dict[str, float]:
+def class_mean_scores(res: dict, names: list[str], cfg: DetectionConfig | None = None) -> dict[str, float]:
     """mAP and NDS of a ``nuscenes_detection`` result averaged over the classes ``names`` only (its own formulas)."""
+    cfg = cfg or DetectionConfig()
     m_ap = float(np.mean([np.mean(list(res["ap"][c].values())) for c in names]))
     errors = [float(np.nanmean([res["label_tp_errors"][c][m] for c in names])) for m in TP_METRICS]
     tp_scores = [max(0.0, 1.0 - e) for e in errors]

@@ -1,0 +1,207 @@
+"""Perception that provably learns: overfit a handful of synthetic clips with the CPU default network and report
+detection mAP / NDS and map mAP on those same clips over a fixed number of steps (the bar: >= 0.9 both).
+
+The network, anchors, data pipeline and metrics are the default run's (``python -m united.train``): the Hydra
+config is composed with only the data root and the learning rate overridden. The clips are one fixed batch,
+trained on every step (AdamW, constant lr, backbone at the config's lr multiplier). Evaluation streams each clip
+as the validation loop does, its history frame first (scene start), then the clip's frame with the memory bank
+carried, through ``UniTeD.predict`` into the project's ``DetectionMAP(classes="present")`` and ``MapAP``: as
+evaluated (DDIM + ARS from noise) and as one pass at t = 0 from the clean anchors.
+
+Diagnostic modes: ``--freeze-backbone`` (untrained image features computed once: the decoder alone learns);
+``--free-queries`` (no decoder: one free latent per clip and query feeds the last block's heads, so only the heads,
+the matching, the losses, the box / polyline encodings and the metrics are exercised).
+
+    .venv/bin/python benchmarks/bench_perception.py [--clips 8] [--steps 400] [--every 100] [--lr 1e-3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import hydra
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import open_dict
+
+from united.data.batch import collate_clips
+from united.data.synthetic import ensure_synthetic
+from united.metrics.collection import DetectionMAP, MapAP
+
+ROOT = Path(__file__).resolve().parents[1]
+LOSS_COLUMNS = ("loss", "det/cls", "det/box", "map/cls", "map/pts")
+TIME_KEYS = ("img", "ego2img", "ego2global", "timestamp", "frame_valid")  # the batch keys with a T axis
+
+
+def compose_default(world: Path, lr: float, overrides: list[str]):
+    os.environ.setdefault("UNITED_ROOT", str(ROOT))
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
+        cfg = compose("train", overrides=[f"data.source.root={world}", f"model.optimizer.lr={lr}", *overrides],
+                      return_hydra_config=True)
+    with open_dict(cfg):
+        cfg.hydra.runtime.output_dir = cfg.paths.output_dir = str(world.parent / "run")
+        cfg.hydra.job.num = 0
+    HydraConfig.instance().set_config(cfg)
+    return cfg
+
+
+def fixed_batch(cfg, num_clips: int) -> dict:
+    """`num_clips` training clips spread evenly over the training split, collated as one batch."""
+    datamodule = hydra.utils.instantiate(cfg.data)
+    datamodule.setup("fit")
+    dataset = datamodule.train_set
+    step = max(len(dataset) // num_clips, 1)
+    return collate_clips([dataset[i * step] for i in range(num_clips)])
+
+
+def history_frame(batch: dict, k: int) -> dict:
+    """Frame k of every clip as a batch of its own, at a scene start (the memory bank starts empty)."""
+    out = {**batch, **{key: batch[key][:, k:k + 1] for key in TIME_KEYS}}
+    out["scene_start"] = torch.ones_like(batch["scene_start"])
+    return out
+
+
+@contextmanager
+def clean_single_pass(net):
+    """Inference as one decoder pass at t = 0 from the clean anchors (the training path at its lowest level)."""
+    init_sample, steps = net.diffusion.init_sample, net.diffusion.inference_steps
+    net.diffusion.init_sample = lambda prior, generator=None: prior
+    net.diffusion.set_timesteps(1)
+    try:
+        yield
+    finally:
+        net.diffusion.init_sample = init_sample
+        net.diffusion.set_timesteps(steps)
+
+
+@torch.no_grad()
+def evaluate(net, batch: dict, seed: int = 0) -> dict[str, float]:
+    """Stream the clips as validation does (history frames, then the current frame) and score the last frame."""
+    net.eval()
+    g = torch.Generator().manual_seed(seed)
+    memory = None
+    for k in range(batch["img"].shape[1] - 1):
+        memory = net.predict(history_frame(batch, k), memory=memory, generator=g)["memory"]
+    current = {**batch, "scene_start": torch.zeros_like(batch["scene_start"])}
+    if memory is None:
+        current["scene_start"] = torch.ones_like(batch["scene_start"])
+    pred = net.predict(current, memory=memory, generator=g)
+    net.train()
+    return scored(pred, batch)
+
+
+def optimizer(cfg, net) -> torch.optim.Optimizer:
+    """The system's optimiser: the config's AdamW, the backbone at backbone_lr_mult (DrivingSystem)."""
+    factory = hydra.utils.instantiate(cfg.model.optimizer)
+    backbone = [p for n, p in net.named_parameters() if p.requires_grad and n.startswith("backbone.")]
+    rest = [p for n, p in net.named_parameters() if p.requires_grad and not n.startswith("backbone.")]
+    lr = cfg.model.optimizer.lr
+    groups = [{"params": rest, "lr": lr}, {"params": backbone, "lr": lr * cfg.model.backbone_lr_mult}]
+    return factory(params=[g for g in groups if g["params"]])
+
+
+def freeze_backbone(net) -> None:
+    """Compute each frame's image features once, untrained: isolates the decoder, its heads, matching and losses
+    from the backbone (and costs a fraction of a full step)."""
+    cache, extract = {}, net.extract
+
+    def cached(img):
+        key = (img.data_ptr(), tuple(img.shape), tuple(img.stride()))
+        if key not in cache:
+            with torch.no_grad():
+                cache[key] = extract(img)
+        return cache[key]
+
+    net.backbone.requires_grad_(False)
+    net.extract = cached
+
+
+def scored(pred: dict, batch: dict) -> dict[str, float]:
+    det, mapm = DetectionMAP(classes="present"), MapAP()
+    det.update({**pred["det"], "mask": torch.ones_like(pred["det"]["scores"], dtype=torch.bool)}, batch)
+    mapm.update(pred["map"], batch)
+    d, m = det.compute(), mapm.compute()
+    return {"det/mAP": float(d["mAP"]), "det/NDS": float(d["NDS"]), "map/mAP": float(m["mAP"])}
+
+
+def free_queries(net, batch: dict, args) -> None:
+    """Train one latent per (clip, query) and the last block's heads on the criterion; score the heads' outputs."""
+    dec = net.decoders[0]
+    heads, motion, last = dec.heads[-1], dec.motion[-1], len(dec.heads) - 1
+    n = len(batch["token"])
+    latents = [torch.nn.Parameter(0.1 * torch.randn(n, net.num_anchors(t), net.dim)) for t in net.tasks]
+    refs = {t: net.decode(t, net.prior(t)).expand(n, *net.anchor(t).shape) for t in net.tasks}
+    opt = torch.optim.AdamW(latents + list(heads.parameters()) + list(motion.parameters()), lr=args.lr)
+    print("| step | loss | det/cls | det/box | map/cls | map/pts | det mAP | det NDS | map mAP | s |")
+    print("|" + "---|" * 10)
+    start = time.time()
+    for step in range(args.steps + 1):
+        out = dec._heads(heads, last, refs, latents, [torch.zeros_like(q) for q in latents])
+        losses = net.criterion([out], batch, {k: net.anchor(k) for k in net.plan_tasks})
+        if step % args.every == 0:
+            with torch.no_grad():
+                r = scored(net.perception_outputs(out), batch)
+            print(f"| {step} | " + " | ".join(f"{float(losses[k]):.3f}" for k in LOSS_COLUMNS)
+                  + f" | {r['det/mAP']:.3f} | {r['det/NDS']:.3f} | {r['map/mAP']:.3f} | {time.time() - start:.0f} |",
+                  flush=True)
+        opt.zero_grad()
+        losses["loss"].backward()
+        opt.step()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--clips", type=int, default=8)
+    p.add_argument("--steps", type=int, default=400)
+    p.add_argument("--every", type=int, default=100, help="evaluate every N steps")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--world", type=Path, default=Path("/tmp/united_bench_perception/nuscenes6_64x128_n10_f10"),
+                   help="synthetic world (generated when absent: 10 scenes of 10 frames at 64x128, one clip per "
+                        "training scene)")
+    p.add_argument("--freeze-backbone", action="store_true", help="untrained, cached image features")
+    p.add_argument("--free-queries", action="store_true", help="free latents into the last block's heads, no decoder")
+    p.add_argument("overrides", nargs="*", help="extra Hydra overrides, e.g. model.net.loss_weights.map/pts=5")
+    args = p.parse_args()
+    ensure_synthetic(args.world, scenes=10, seed=0, rig="nuscenes6", frames=10, image_size=(64, 128))
+    cfg = compose_default(args.world, args.lr, [f"seed={args.seed}", *args.overrides])
+    torch.manual_seed(args.seed)
+    net = hydra.utils.instantiate(cfg.model.net)
+    batch = fixed_batch(cfg, args.clips)
+    if args.freeze_backbone:
+        freeze_backbone(net)
+    n_gt = int(batch["gt_agent_mask"].sum()), int(batch["gt_map_mask"].sum())
+    print(f"{args.clips} clips, {n_gt[0]} GT boxes, {n_gt[1]} GT map elements; lr {args.lr}, {args.steps} steps")
+    if args.free_queries:
+        return free_queries(net, batch, args)
+    opt = optimizer(cfg, net)
+    print("as evaluated: DDIM + ARS from noise (the validation path); t=0 clean: one pass at t = 0 from the anchors")
+    print("| step | loss | det/cls | det/box | map/cls | map/pts | det mAP | det NDS | map mAP "
+          "| det mAP t=0 clean | det NDS t=0 clean | map mAP t=0 clean | s |")
+    print("|" + "---|" * 13)
+    start, shown = time.time(), {}
+    for step in range(args.steps + 1):
+        if step % args.every == 0:
+            scores = evaluate(net, batch, args.seed)
+            with clean_single_pass(net):
+                clean = evaluate(net, batch, args.seed)
+            print(f"| {step} | " + " | ".join(f"{shown.get(k, float('nan')):.3f}" for k in LOSS_COLUMNS) + " | "
+                  + " | ".join(f"{r[k]:.3f}" for r in (scores, clean) for k in ("det/mAP", "det/NDS", "map/mAP"))
+                  + f" | {time.time() - start:.0f} |", flush=True)
+        if step == args.steps:
+            break
+        torch.manual_seed(args.seed * 100003 + step)  # t, noise and dropout of this step
+        losses = net(batch)
+        opt.zero_grad()
+        losses["loss"].backward()
+        opt.step()
+        shown = {k: float(losses[k].detach()) for k in LOSS_COLUMNS}  # the last step's training losses
+
+
+if __name__ == "__main__":
+    main()
