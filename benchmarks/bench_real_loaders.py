@@ -11,7 +11,8 @@ A frame = one time step of all views; a sample = one ClipDataset item (n_hist + 
 * stream: the dataset's order, as SceneStreamSampler hands one stream to one worker: consecutive samples share 3
   of their 4 frames (the image cache on).
 ``--baseline`` extracts that commit's src/ (git archive) and times it in a subprocess on the same files, alternating
-with this tree for ``--rounds`` rounds; the best round of each is printed.
+with this tree for ``--rounds`` rounds; medians over the rounds are printed, the speed-up as the median of
+the rounds' after / before ratios.
 
 GPU need: the paper trains with a total batch of 64 on 8 GPUs (8 clips per GPU, Sec. 4 Implementation Details),
 each clip n_hist + 1 = 4 frames through the backbone (3 history frames without gradient, then the current frame).
@@ -152,8 +153,17 @@ def run(data: Path, src_dir: Path | None) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def best(runs: list[dict]) -> dict:
-    return {k: max((r["loaders"][k] for r in runs), key=lambda v: v["fps"]) for k in runs[0]["loaders"]}
+def median(runs: list[dict]) -> dict:
+    """Per loader and order, the median over rounds of each figure."""
+    return {k: {f: float(np.median([r["loaders"][k][f] for r in runs])) for f in v}
+            for k, v in runs[0]["loaders"].items()}
+
+
+def speedups(runs: dict) -> dict:
+    """Median over rounds of after / before frames per CPU-second, each round's pair measured back to back."""
+    return {k: float(np.median([a["loaders"][k]["fps"] / b["loaders"][k]["fps"]
+                                for a, b in zip(runs["after"], runs["before"])]))
+            for k in runs["before"][0]["loaders"]} if runs["before"] else {}
 
 
 def main() -> None:
@@ -184,10 +194,10 @@ def main() -> None:
 
 
 def report(runs: dict, args) -> None:
-    after = best(runs["after"])
-    before = best(runs["before"]) if runs["before"] else {}
+    after, ratio = median(runs["after"]), speedups(runs)
+    before = median(runs["before"]) if runs["before"] else {}
     need = GPU_CLIPS * CLIP_FRAMES / args.step_s
-    print(f"paper input {PAPER_HW[1]}x{PAPER_HW[0]}, 1 thread, best of {args.rounds} rounds"
+    print(f"paper input {PAPER_HW[1]}x{PAPER_HW[0]}, 1 thread, medians of {args.rounds} rounds"
           + (f", before = {args.baseline}" if before else ""))
     print(f"GPU need: {GPU_CLIPS} clips x {CLIP_FRAMES} frames per step / {args.step_s:g} s assumed step "
           f"= {need:.0f} frames/s per GPU")
@@ -200,7 +210,7 @@ def report(runs: dict, args) -> None:
 
         def pair(field: str, fmt: str, f=lambda v: v) -> str:
             return f"{format(f(b[field]), fmt) if b else '-'} / {format(f(a[field]), fmt)}"
-        cells = [f"{b['fps']:.2f}" if b else "-", f"{a['fps']:.2f}", f"{a['fps'] / b['fps']:.2f}x" if b else "-",
+        cells = [f"{b['fps']:.2f}" if b else "-", f"{a['fps']:.2f}", f"{ratio[key]:.2f}x" if key in ratio else "-",
                  pair("wall_fps", ".2f"), pair("images_per_sample", ".1f"), pair("fps", ".1f", lambda v: need / v)]
         print(f"| {name} | {order} | " + " | ".join(cells) + " |")
     print("CPU ms per image (1 thread), this tree's run:")
