@@ -5,16 +5,19 @@ from __future__ import annotations
 import csv
 import json
 import math
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-from tests.conftest import compose_cfg, tiny_overrides
+from tests.conftest import ROOT, compose_cfg, tiny_overrides
 from tests.fixtures import b2d_fixture, navsim_fixture, nuscenes_fixture
 from united.data.sources import load_pickle
 from united.eval import evaluate
-from united.runtime import DatasetUnavailableError, build_datamodule
+from united.runtime import DatasetUnavailableError, RunDirectoryError, build_datamodule, build_trainer
 from united.train import train
 from united.utils.checkpoint import CheckpointMismatchError, load_checkpoint
 
@@ -93,6 +96,102 @@ def test_resume_from_last_is_identical(make_cfg):
     steps = [int(r["step"]) for r in csv.DictReader((Path(resumed.paths.output_dir) / "csv" / "version_0" /
                                                     "metrics.csv").open()) if r["step"]]
     assert interrupted_at > 0 and min(steps) >= interrupted_at
+
+
+# ------------------------------------------------------------------ crash-safe, deterministic training
+QUICK = ["test=false", "baselines=[]", "trainer.limit_val_batches=0", "callbacks.model_checkpoint.monitor=null",
+         "trainer.max_epochs=3"]  # 3 epochs of 2 steps
+
+
+def _weights(run_dir) -> dict:
+    return torch.load(Path(run_dir) / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture(scope="module")
+def straight(tiny_world, tmp_path_factory) -> dict:
+    """The weights after an uninterrupted run of QUICK, which the interrupted and resumed runs must reproduce."""
+    tmp = tmp_path_factory.mktemp("straight")
+    cfg = compose_cfg("train", tiny_overrides(tiny_world, tmp) + QUICK, tmp / "run")
+    train(cfg)
+    return _weights(cfg.paths.output_dir)
+
+
+def test_trained_twice_the_weights_are_bit_identical(straight, make_cfg):
+    cfg = make_cfg("train", QUICK)
+    assert cfg.trainer.deterministic  # threaded index_put_ accumulation in CPU backward passes differs otherwise
+    train(cfg)
+    assert _same(straight, _weights(cfg.paths.output_dir))
+
+
+def test_last_ckpt_holds_the_final_step_when_the_metric_stops_improving(make_cfg):
+    """With the monitored value best at epoch 0 (epoch, mode=min), Lightning's save_last stopped at step 2 of 6."""
+    cfg = make_cfg("train", [*QUICK, "callbacks.model_checkpoint.monitor=epoch", "callbacks.model_checkpoint.mode=min"])
+    train(cfg)
+    checkpoints = Path(cfg.paths.output_dir) / "checkpoints"
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["epoch_000.ckpt", "last.ckpt"]
+    assert torch.load(checkpoints / "last.ckpt", weights_only=True)["global_step"] == 6
+
+
+def _interrupted(tiny_world, tmp_path, sig: str, step: int) -> tuple[subprocess.CompletedProcess, Path]:
+    """``python -m united.train`` on QUICK, sent ``sig`` as training step ``step`` starts."""
+    run = tmp_path / "interrupted"
+    overrides = tiny_overrides(tiny_world, tmp_path) + QUICK + [
+        "+callbacks.signal._target_=tests.helpers.callbacks.SignalAtStep", f"+callbacks.signal.step={step}",
+        f"+callbacks.signal.sig={sig}", "trainer.enable_progress_bar=false", f"hydra.run.dir={run}"]
+    proc = subprocess.run([sys.executable, "-m", "united.train", *overrides], cwd=ROOT, capture_output=True,
+                          text=True, timeout=600)
+    return proc, run / "checkpoints" / "last.ckpt"
+
+
+def _resume(make_cfg, last: Path) -> dict:
+    resumed = make_cfg("train", [*QUICK, f"ckpt_path={last}"], out="resumed")
+    train(resumed)
+    return _weights(resumed.paths.output_dir)
+
+
+def test_killed_after_the_first_checkpoint_the_resumed_run_matches(straight, tiny_world, tmp_path, make_cfg):
+    proc, last = _interrupted(tiny_world, tmp_path, "SIGKILL", step=3)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    assert torch.load(last, weights_only=True)["global_step"] == 2  # the end of epoch 0
+    assert not last.with_name("last.ckpt.tmp").exists()
+    assert _same(straight, _resume(make_cfg, last)), "resumed training diverged from the uninterrupted run"
+
+
+def test_ctrl_c_finishes_the_step_saves_and_says_where(straight, tiny_world, tmp_path, make_cfg):
+    proc, last = _interrupted(tiny_world, tmp_path, "SIGINT", step=3)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert f"Ctrl-C: the training state at step 4 is saved in {last}" in proc.stdout
+    assert torch.load(last, weights_only=True)["global_step"] == 4  # the step under way when Ctrl-C came
+    assert _same(straight, _resume(make_cfg, last)), "resumed training diverged from the uninterrupted run"
+
+
+def test_sigterm_saves_and_says_where(tiny_world, tmp_path):
+    proc, last = _interrupted(tiny_world, tmp_path, "SIGTERM", step=1)
+    assert f"SIGTERM: the training state at step 2 is saved in {last}" in proc.stdout, proc.stderr[-2000:]
+    assert torch.load(last, weights_only=True)["global_step"] == 2
+
+
+def test_a_run_dir_holding_another_run_is_refused_unless_resumed_or_overwritten(make_cfg):
+    first = make_cfg("train", [*QUICK, "trainer.max_epochs=1"])
+    train(first)
+    out = Path(first.paths.output_dir)
+    with pytest.raises(RunDirectoryError, match=rf"(?s){out} already holds another run.*overwrite=true"):
+        train(make_cfg("train", [*QUICK, "trainer.max_epochs=1", "trainer.limit_train_batches=1"]))
+    assert torch.load(out / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 2  # untouched
+    train(make_cfg("train", [*QUICK, "trainer.max_epochs=2", f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}"]))
+    assert torch.load(out / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 4
+    train(make_cfg("train", [*QUICK, "trainer.max_epochs=1", "trainer.limit_train_batches=1", "overwrite=true"]))
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["epoch_000.ckpt", "last.ckpt"]
+    assert torch.load(out / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 1
+
+
+def test_progress_bar_can_be_switched_off(make_cfg):
+    trainer = build_trainer(make_cfg("train", ["trainer.enable_progress_bar=false"]))
+    assert trainer.progress_bar_callback is None
 
 
 def test_nan_loss_stops_with_step_and_term(make_cfg, monkeypatch):

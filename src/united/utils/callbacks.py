@@ -36,7 +36,7 @@ class LastCheckpoint(Checkpoint):
         if trainer.fast_dev_run or trainer.sanity_checking or self._saved == (trainer.global_step, epoch_end):
             return
         tmp = self.path.with_name(self.path.name + ".tmp")
-        trainer.save_checkpoint(tmp)
+        trainer.save_checkpoint(tmp, weights_only=False)  # the whole training state: optimizer, loops, callbacks
         if trainer.is_global_zero:
             os.replace(tmp, self.path)
         self._saved = (trainer.global_step, epoch_end)
