@@ -45,7 +45,7 @@ def test_batch_has_every_key_of_the_contract_with_its_shape_and_dtype():
         "img": (b, t, v, 3, h, w), "ego2img": (b, t, v, 4, 4), "ego2global": (b, t, 4, 4), "timestamp": (b, t),
         "frame_valid": (b, t), "scene_start": (b,), "sample_index": (b,), "command": (b,), "ego_status": (b, 4),
         "gt_boxes": (b, na, 7), "gt_velocity": (b, na, 2), "gt_labels": (b, na), "gt_track_ids": (b, na),
-        "gt_agent_mask": (b, na), "gt_agent_future": (b, na, 12, 2), "gt_agent_future_mask": (b, na, 12),
+        "gt_attributes": (b, na), "gt_agent_mask": (b, na), "gt_agent_future": (b, na, 12, 2), "gt_agent_future_mask": (b, na, 12),
         "gt_map_points": (b, nm, 20, 2), "gt_map_labels": (b, nm), "gt_map_mask": (b, nm),
         "gt_plan": (b, 8, 3), "gt_plan_mask": (b, 8), "gt_path": (b, 20, 2), "gt_path_mask": (b, 20),
         "gt_speed": (b, 6), "gt_speed_mask": (b, 6),

@@ -252,6 +252,7 @@ def test_map_from_geopackage(source, scenes):
 
 def test_without_maps_the_map_task_is_disabled(data, caplog, monkeypatch):
     monkeypatch.delenv("NUPLAN_MAPS_ROOT", raising=False)
+    monkeypatch.setattr("united.data.sources._WARNED", set())  # the warning is once per process: earlier tests may own it
     src = NavsimSource(str(data["root"]), split_logs={"train": "mini"})
     with caplog.at_level(logging.WARNING):
         f = src.load_frame(src.scenes("train")[0], 3, with_images=False)
