@@ -70,7 +70,7 @@ def test_paradigm_presets_build_the_paper_rows(name, anchor_files, tmp_path):
     assert [net.diffused(t) for t in ("agent", "map", "plan")] == [perception == "diffusion"] * 2 + [
         planning == "diffusion"]
     assert net.memory_mode == memory and (net.ttm is not None) == (memory == "ttm")
-    assert all((b.temporal_attn is not None) == (memory != "off") for d in net.decoders for b in d.blocks)
+    assert all((b.cross_attn is not None) == (memory != "off") for d in net.decoders for b in d.blocks)
     assert net.ars.thresholds == pytest.approx(PAPER_TAU if ars else dict.fromkeys(PAPER_TAU, 0.0))
     if "diffusion" not in (perception, planning):
         assert net.schedule() == [(0, -1)]  # regression: one pass at t = 0
