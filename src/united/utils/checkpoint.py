@@ -61,7 +61,8 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path} is not a readable checkpoint (not a torch.save archive of "
                               "tensors and plain data; corrupted or another format)") from None
     except (RuntimeError, EOFError, ValueError, OSError) as err:
-        raise CheckpointError(f"checkpoint {path} is truncated or corrupted: {str(err).splitlines()[0]}") from None
+        reason = (str(err).splitlines() or [type(err).__name__])[0]
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupted: {reason}") from None
     if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), dict):
         raise CheckpointError(f"checkpoint {path} holds no 'state_dict' mapping: not a Lightning checkpoint")
     return checkpoint
