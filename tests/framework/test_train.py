@@ -77,27 +77,6 @@ def test_eval_checkpoint_and_baseline_agent(trained_run, make_cfg, monkeypatch):
         evaluate(make_cfg("eval", [f"ckpt_path={ckpt}", "paradigm=t5_id2"], out="bad"))
 
 
-def test_resume_from_last_is_identical(make_cfg):
-    quick = ["test=false", "baselines=[]", "trainer.limit_val_batches=0", "callbacks.model_checkpoint.monitor=null"]
-    straight = make_cfg("train", ["trainer.max_epochs=2", *quick], out="straight")
-    train(straight)
-    first = make_cfg("train", ["trainer.max_epochs=2", *quick, "+callbacks.interrupt._target_="
-                               "tests.helpers.callbacks.StopAfterEpochs", "+callbacks.interrupt.epochs=1"], out="first")
-    train(first)
-    last = Path(first.paths.output_dir) / "checkpoints" / "last.ckpt"
-    resumed = make_cfg("train", ["trainer.max_epochs=2", *quick, f"ckpt_path={last}"], out="resumed")
-    train(resumed)
-    a = torch.load(Path(straight.paths.output_dir) / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
-    b = torch.load(Path(resumed.paths.output_dir) / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
-    assert a.keys() == b.keys()
-    assert all(torch.equal(a[k], b[k]) for k in a), "resumed training diverged from the uninterrupted run"
-    # ... and it really resumed: it logged only the steps after the interruption
-    interrupted_at = torch.load(last, weights_only=True)["global_step"]
-    steps = [int(r["step"]) for r in csv.DictReader((Path(resumed.paths.output_dir) / "csv" / "version_0" /
-                                                    "metrics.csv").open()) if r["step"]]
-    assert interrupted_at > 0 and min(steps) >= interrupted_at
-
-
 # ------------------------------------------------------------------ crash-safe, deterministic training
 QUICK = ["test=false", "baselines=[]", "trainer.limit_val_batches=0", "callbacks.model_checkpoint.monitor=null",
          "trainer.max_epochs=3"]  # 3 epochs of 2 steps
@@ -148,9 +127,14 @@ def _interrupted(tiny_world, tmp_path, sig: str, step: int) -> tuple[subprocess.
 
 
 def _resume(make_cfg, last: Path) -> dict:
+    """Resume from ``last``; the resumed run must log only the steps after the interruption (it really resumed)."""
+    interrupted_at = torch.load(last, weights_only=True)["global_step"]
     resumed = make_cfg("train", [*QUICK, f"ckpt_path={last}"], out="resumed")
     train(resumed)
-    return _weights(resumed.paths.output_dir)
+    out = Path(resumed.paths.output_dir)
+    steps = [int(r["step"]) for r in csv.DictReader((out / "csv" / "version_0" / "metrics.csv").open()) if r["step"]]
+    assert interrupted_at > 0 and min(steps) >= interrupted_at, (interrupted_at, steps)
+    return _weights(out)
 
 
 def test_killed_after_the_first_checkpoint_the_resumed_run_matches(straight, tiny_world, tmp_path, make_cfg):
