@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The torch/torchvision pair served on the project machines; elsewhere pip resolves the ranges in pyproject.toml.
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 
-.PHONY: install train test bench clean
+.PHONY: install train test format bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -21,7 +21,13 @@ train: $(STAMP)
 	$(BIN)/python -m united.train $(ARGS)
 
 test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q $(ARGS)
+
+format: $(STAMP)
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done

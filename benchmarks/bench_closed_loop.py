@@ -14,9 +14,20 @@ from united.closedloop.routes import synthetic_routes
 from united.closedloop.runner import DriveSettings, drive_routes, summary
 from united.utils.records import format_table
 
-SHOWN = ("DS", "SR", "RC", "IS", "infractions/collisions_vehicle", "infractions/collisions_pedestrian",
-         "infractions/collisions_layout", "infractions/red_light", "infractions/outside_route_lanes",
-         "infractions/route_dev", "infractions/vehicle_blocked", "infractions/route_timeout")
+SHOWN = (
+    "DS",
+    "SR",
+    "RC",
+    "IS",
+    "infractions/collisions_vehicle",
+    "infractions/collisions_pedestrian",
+    "infractions/collisions_layout",
+    "infractions/red_light",
+    "infractions/outside_route_lanes",
+    "infractions/route_dev",
+    "infractions/vehicle_blocked",
+    "infractions/route_timeout",
+)
 
 
 def main() -> None:
@@ -39,11 +50,14 @@ def main() -> None:
 
             rig, size = camera_settings(stored_config(read_checkpoint(ckpt), ckpt))
         start = time.perf_counter()
-        records = drive_routes(specs, DriveSettings(rig, size), agent=None if ckpt else name, ckpt_path=ckpt,
-                               workers=args.workers)
+        records = drive_routes(
+            specs, DriveSettings(rig, size), agent=None if ckpt else name, ckpt_path=ckpt, workers=args.workers
+        )
         scores = summary(records)
-        columns[name] = {**{k.split("/")[-1]: scores[k] for k in SHOWN},
-                         "wall s / route": (time.perf_counter() - start) / len(specs)}
+        columns[name] = {
+            **{k.split("/")[-1]: scores[k] for k in SHOWN},
+            "wall s / route": (time.perf_counter() - start) / len(specs),
+        }
     print(f"{len(specs)} routes of {args.length:.0f} m, synthetic {args.split} scenes, {args.workers} worker(s)")
     print(format_table(columns))
 

@@ -24,9 +24,9 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "model"))
-from bench_model import load_baseline  # noqa: E402
 from test_united import COUNTS, make_anchors, make_batch, paradigm_kwargs, paradigm_specs  # noqa: E402
 
+from bench_model import load_baseline  # noqa: E402
 from united.model import UniTeD, get_preset  # noqa: E402
 
 
@@ -66,7 +66,7 @@ def versus_baseline(rev: str, repeats: int, batch: int, frames: int) -> None:
         steps[name] = step
     times = {name: [] for name in steps}
     for r in range(repeats):
-        for name in list(steps)[r % 2:] + list(steps)[:r % 2]:
+        for name in list(steps)[r % 2 :] + list(steps)[: r % 2]:
             start = time.perf_counter()
             steps[name]()
             times[name].append(time.perf_counter() - start)
@@ -114,11 +114,15 @@ def main() -> None:
         rows.append((name, spec, step_s, loss_s))
     ref = dict((r[0], r[2]) for r in rows)["unitd"]  # = Table 4 ID 4
     print(f"cpu preset, C=64, L=2, 2 views 32x64, B={args.batch}, T={args.frames}, threads={args.threads}")
-    print("| id | layout | perception | planning | memory | ARS | train step (ms) | loss (ms) | loss share | vs t4_id4 |")
+    print(
+        "| id | layout | perception | planning | memory | ARS | train step (ms) | loss (ms) | loss share | vs t4_id4 |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name, spec, step_s, loss_s in rows:
-        print(f"| {name} | {' | '.join(str(s) for s in spec)} | {1e3 * step_s:.0f} | {1e3 * loss_s:.1f} | "
-              f"{loss_s / step_s:.2f} | {step_s / ref:.2f} |")
+        print(
+            f"| {name} | {' | '.join(str(s) for s in spec)} | {1e3 * step_s:.0f} | {1e3 * loss_s:.1f} | "
+            f"{loss_s / step_s:.2f} | {step_s / ref:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -84,16 +84,21 @@ def main() -> None:
             clips = max(args.batch_size, int(args.clips * share))
             n_scenes = math.ceil((clips + args.batch_size) / (SCENE_FRAMES - 11))  # 11 = n_hist + n_future
             splits = {"train": [(f"s{k}", SCENE_FRAMES) for k in range(n_scenes)], "val": [("v0", 12)]}
-            source = FakeSource(splits, num_views=views, image_hw=stored,
-                                image_dir=Path(tmp) / name.split()[0])
-            rates = [clips_per_second(ClipDataModule(source, batch_size=args.batch_size, num_workers=w,
-                                                     image_hw=hw), clips) for w in (0, 2)]
-            model = float("nan") if args.no_model else model_clips_per_second(backbone, views, hw, 2 if views < 8 else 1)
+            source = FakeSource(splits, num_views=views, image_hw=stored, image_dir=Path(tmp) / name.split()[0])
+            rates = [
+                clips_per_second(ClipDataModule(source, batch_size=args.batch_size, num_workers=w, image_hw=hw), clips)
+                for w in (0, 2)
+            ]
+            model = (
+                float("nan") if args.no_model else model_clips_per_second(backbone, views, hw, 2 if views < 8 else 1)
+            )
             print(f"{name:28s} {rates[0]:10.2f} {rates[1]:10.2f} {model:8.2f} {rates[1] / model:17.1f}")
         for workers in (0, 2):
             rate = synthetic_rate(Path(tmp) / "synthetic", args.batch_size, workers, args.clips)
-            print(f"synthetic world, workers={workers}: "
-                  + (f"{rate:.2f} clips/s" if rate is not None else "united.data.synthetic not available"))
+            print(
+                f"synthetic world, workers={workers}: "
+                + (f"{rate:.2f} clips/s" if rate is not None else "united.data.synthetic not available")
+            )
 
 
 if __name__ == "__main__":

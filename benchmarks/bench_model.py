@@ -39,8 +39,15 @@ from torch.utils.flop_counter import FlopCounterMode
 from united.model.united import UniTeD
 
 ROOT = Path(__file__).resolve().parents[1]
-MATMUL_OPS = ("addmm", "mm", "bmm", "baddbmm", "_scaled_dot_product_flash_attention_for_cpu",
-              "_scaled_dot_product_flash_attention", "_scaled_dot_product_efficient_attention")
+MATMUL_OPS = (
+    "addmm",
+    "mm",
+    "bmm",
+    "baddbmm",
+    "_scaled_dot_product_flash_attention_for_cpu",
+    "_scaled_dot_product_flash_attention",
+    "_scaled_dot_product_efficient_attention",
+)
 PAPER_MS = {1: 95.6, 2: 155.3, 5: 341.5}  # UniTeD paper, RTX 4090, frame latency per number of steps
 
 
@@ -77,11 +84,17 @@ def make_batch(num_views: int, hw: tuple[int, int], frame: int) -> dict:
     g = torch.Generator().manual_seed(frame)
     pose = torch.eye(4, dtype=torch.float64)
     pose[0, 3] = 2.5 * frame  # driving forward at 5 m/s
-    return {"img": torch.randn(1, 1, num_views, 3, h, w, generator=g),
-            "ego2img": camera_rig(num_views, hw)[None, None], "image_hw": hw,
-            "ego2global": pose[None, None], "timestamp": torch.tensor([[0.5 * frame]], dtype=torch.float64),
-            "frame_valid": torch.ones(1, 1, dtype=torch.bool), "scene_start": torch.tensor([frame == 0]),
-            "command": torch.tensor([1]), "ego_status": torch.tensor([[5.0, 0.0, 0.0, 0.0]])}
+    return {
+        "img": torch.randn(1, 1, num_views, 3, h, w, generator=g),
+        "ego2img": camera_rig(num_views, hw)[None, None],
+        "image_hw": hw,
+        "ego2global": pose[None, None],
+        "timestamp": torch.tensor([[0.5 * frame]], dtype=torch.float64),
+        "frame_valid": torch.ones(1, 1, dtype=torch.bool),
+        "scene_start": torch.tensor([frame == 0]),
+        "command": torch.tensor([1]),
+        "ego_status": torch.tensor([[5.0, 0.0, 0.0, 0.0]]),
+    }
 
 
 def median_ms(name: str, fn, warmup: int, repeats: int) -> float:
@@ -96,10 +109,12 @@ def median_ms(name: str, fn, warmup: int, repeats: int) -> float:
     return statistics.median(times)
 
 
-def end_to_end_ms(model: UniTeD, frame: dict, memory, steps: tuple[int, ...], warmup: int,
-                  repeats: int) -> dict[int, float]:
+def end_to_end_ms(
+    model: UniTeD, frame: dict, memory, steps: tuple[int, ...], warmup: int, repeats: int
+) -> dict[int, float]:
     """Median ms of ``model.predict(frame, memory)`` per number of DDIM steps; rounds interleave the step counts
     (order rotated each round). The memory queue is full, so each call reads and pushes the same amount."""
+
     def one(n: int) -> float:
         model.diffusion.set_timesteps(n)  # outside the timed region
         start = time.perf_counter()
@@ -111,29 +126,40 @@ def end_to_end_ms(model: UniTeD, frame: dict, memory, steps: tuple[int, ...], wa
             one(n)
     times: dict[int, list[float]] = {n: [] for n in steps}
     for r in range(repeats):
-        order = steps[r % len(steps):] + steps[:r % len(steps)]
+        order = steps[r % len(steps) :] + steps[: r % len(steps)]
         for n in order:
             times[n].append(one(n))
-        print(f"  end-to-end round {r + 1}: " + ", ".join(f"{n} steps {times[n][-1]:.0f}" for n in steps) + " ms",
-              flush=True)
+        print(
+            f"  end-to-end round {r + 1}: " + ", ".join(f"{n} steps {times[n][-1]:.0f}" for n in steps) + " ms",
+            flush=True,
+        )
     per_round = {n: [t / t1 for t, t1 in zip(times[n], times[steps[0]])] for n in steps[1:]}
-    print("  per-round ratios (median): " + ", ".join(f"t({n})/t({steps[0]}) {statistics.median(r):.2f}"
-                                                      for n, r in per_round.items()), flush=True)
+    print(
+        "  per-round ratios (median): "
+        + ", ".join(f"t({n})/t({steps[0]}) {statistics.median(r):.2f}" for n, r in per_round.items()),
+        flush=True,
+    )
     return {n: statistics.median(v) for n, v in times.items()}
 
 
 def load_baseline(rev: str):
     """The UniTeD class of `src/united/model` at git revision `rev`: the package is copied into a temporary folder
     as `united_baseline` with its imports rewritten, so both versions run side by side in this process."""
-    files = subprocess.run(["git", "ls-tree", "--name-only", rev, "src/united/model/"], cwd=ROOT, check=True,
-                           capture_output=True, text=True).stdout.split()
+    files = subprocess.run(
+        ["git", "ls-tree", "--name-only", rev, "src/united/model/"],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
     if not files:
         raise SystemExit(f"--baseline {rev}: no src/united/model/ at that revision")
     package = Path(tempfile.mkdtemp()) / "united_baseline"
     package.mkdir()
     for file in files:
-        text = subprocess.run(["git", "show", f"{rev}:{file}"], cwd=ROOT, check=True, capture_output=True,
-                              text=True).stdout
+        text = subprocess.run(
+            ["git", "show", f"{rev}:{file}"], cwd=ROOT, check=True, capture_output=True, text=True
+        ).stdout
         (package / Path(file).name).write_text(text.replace("united.model", "united_baseline"))
     sys.path.insert(0, str(package.parent))
     return importlib.import_module("united_baseline.united").UniTeD
@@ -147,7 +173,7 @@ def matmul_peak_gflops(repeats: int = 5, n: int = 2048) -> float:
         start = time.perf_counter()
         a @ b
         times.append(time.perf_counter() - start)
-    return 2 * n ** 3 / statistics.median(times) / 1e9
+    return 2 * n**3 / statistics.median(times) / 1e9
 
 
 def flop_profile(fn) -> dict[str, float]:
@@ -158,8 +184,11 @@ def flop_profile(fn) -> dict[str, float]:
     with torch.profiler.profile() as prof:
         fn()
     matmul_s = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key.split("::")[-1] in MATMUL_OPS) / 1e6
-    return {"gflop": counter.get_total_flops() / 1e9, "matmul_s": matmul_s,
-            "matmul_gflop": sum(f for op, f in flops.items() if op in MATMUL_OPS) / 1e9}
+    return {
+        "gflop": counter.get_total_flops() / 1e9,
+        "matmul_s": matmul_s,
+        "matmul_gflop": sum(f for op, f in flops.items() if op in MATMUL_OPS) / 1e9,
+    }
 
 
 class Rig:
@@ -188,12 +217,14 @@ def interleaved_ms(fns: dict, warmup: int, repeats: int) -> dict[str, list[float
             fn()
     times = {name: [] for name in fns}
     for r in range(repeats):
-        for name in list(fns)[r % len(fns):] + list(fns)[:r % len(fns)]:
+        for name in list(fns)[r % len(fns) :] + list(fns)[: r % len(fns)]:
             start = time.perf_counter()
             fns[name]()
             times[name].append((time.perf_counter() - start) * 1e3)
-        print(f"  decoder step round {r + 1}: " + ", ".join(f"{n} {t[-1]:.0f}" for n, t in times.items()) + " ms",
-              flush=True)
+        print(
+            f"  decoder step round {r + 1}: " + ", ".join(f"{n} {t[-1]:.0f}" for n, t in times.items()) + " ms",
+            flush=True,
+        )
     return times
 
 
@@ -213,14 +244,15 @@ def main() -> None:
         rigs[f"baseline {args.baseline}"] = Rig(load_baseline(args.baseline), hw)
     model = rigs["current"].model
     counts = {t: model.num_anchors(t) for t in model.tasks}
-    print(f"UniTeD paper preset: {model.num_views} views at {hw[0]}x{hw[1]}, anchors {counts}, "
-          f"{sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters, {torch.get_num_threads()} threads")
+    print(
+        f"UniTeD paper preset: {model.num_views} views at {hw[0]}x{hw[1]}, anchors {counts}, "
+        f"{sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters, {torch.get_num_threads()} threads"
+    )
 
     results, efficiency = {}, {}
     with torch.inference_mode():
         img = rigs["current"].current["img"]
-        results["backbone + FPN / frame"] = median_ms("backbone", lambda: model.extract(img), args.warmup,
-                                                      args.repeats)
+        results["backbone + FPN / frame"] = median_ms("backbone", lambda: model.extract(img), args.warmup, args.repeats)
         steps = interleaved_ms({name: rig.step for name, rig in rigs.items()}, args.warmup, args.repeats)
         for name, times in steps.items():
             results[f"decoder / denoising step ({name})"] = statistics.median(times)
@@ -233,10 +265,12 @@ def main() -> None:
         boxes7 = torch.cat([centres, torch.tensor([4.5, 2.0, 1.6, 0.0]).expand(1, counts["agent"], 4)], -1)
         kp = spatial.keypoints["agent"](boxes7, q)  # (1, Na, 7 + learnable, 3)
         results[f"spatial attn, {counts['agent']} agent queries x {kp.shape[2]} kp"] = median_ms(
-            "spatial attn", lambda: spatial.deform(q, [kp], rigs["current"].frame["views"]), args.warmup,
-            args.repeats)
-        end_to_end = {name: end_to_end_ms(rig.model, rig.current, rig.memory, (1, 2, 5), args.warmup, args.repeats)
-                      for name, rig in rigs.items()}
+            "spatial attn", lambda: spatial.deform(q, [kp], rigs["current"].frame["views"]), args.warmup, args.repeats
+        )
+        end_to_end = {
+            name: end_to_end_ms(rig.model, rig.current, rig.memory, (1, 2, 5), args.warmup, args.repeats)
+            for name, rig in rigs.items()
+        }
 
     print(f"\n| quantity | CPU ms (median of {args.repeats}) |\n|---|---|")
     for name, ms in results.items():
@@ -250,19 +284,26 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for name, e in efficiency.items():
         ms = results[f"decoder / denoising step ({name})"]
-        print(f"| {name} | {ms:.0f} | {ms / backbone:.2f} | {e['gflop']:.1f} | "
-              f"{100 * e['gflop'] / (ms / 1e3) / peak:.0f} | {e['matmul_gflop']:.1f} | "
-              f"{100 * e['matmul_gflop'] / e['matmul_s'] / peak:.0f} |")
+        print(
+            f"| {name} | {ms:.0f} | {ms / backbone:.2f} | {e['gflop']:.1f} | "
+            f"{100 * e['gflop'] / (ms / 1e3) / peak:.0f} | {e['matmul_gflop']:.1f} | "
+            f"{100 * e['matmul_gflop'] / e['matmul_s'] / peak:.0f} |"
+        )
     if args.baseline:
         base = steps[f"baseline {args.baseline}"]
         ratios = [c / b for c, b in zip(steps["current"], base)]
-        print(f"\ncurrent / baseline decoder step: {statistics.median(steps['current']) / statistics.median(base):.2f}"
-              f" (per-round median {statistics.median(ratios):.2f})")
+        print(
+            f"\ncurrent / baseline decoder step: {statistics.median(steps['current']) / statistics.median(base):.2f}"
+            f" (per-round median {statistics.median(ratios):.2f})"
+        )
     print("\n| ratio | " + " | ".join(f"{name} (CPU)" for name in end_to_end) + " | paper (RTX 4090) |")
     print("|---|" + "---|" * len(end_to_end) + "---|")
     for n in (2, 5):
-        print(f"| t({n})/t(1) | " + " | ".join(f"{e[n] / e[1]:.2f}" for e in end_to_end.values())
-              + f" | {PAPER_MS[n] / PAPER_MS[1]:.2f} |")
+        print(
+            f"| t({n})/t(1) | "
+            + " | ".join(f"{e[n] / e[1]:.2f}" for e in end_to_end.values())
+            + f" | {PAPER_MS[n] / PAPER_MS[1]:.2f} |"
+        )
 
 
 if __name__ == "__main__":

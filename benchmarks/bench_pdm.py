@@ -33,15 +33,26 @@ def make_items(n: int, seed: int = 0) -> list[tuple]:
     rng = np.random.default_rng(seed)
     items = []
     for k in range(n):
-        agents = [AgentSpec(i, float(rng.uniform(-30, 140)), float(rng.choice([3.5, 7.0])),
-                            vx=float(rng.uniform(0, 14)), label=str(rng.choice(["car", "car", "truck", "pedestrian"])))
-                  for i in range(22)]  # neighbouring lanes
-        agents += [AgentSpec(50 + i, float(rng.uniform(50, 140)), 0.0, vx=float(rng.uniform(10, 14)))
-                   for i in range(5)]  # the ego lane: traffic ahead driving away
-        agents += [AgentSpec(100 + i, float(rng.uniform(10, 120)), 8.9, label="traffic_cone", length=0.5, width=0.5)
-                   for i in range(3)]
-        road = RoadSpec(lanes=(0, 1, 2), segment=10.0, intersection=(70.0, 90.0),
-                        red_light=(70.0, 90.0) if k % 2 else None)
+        agents = [
+            AgentSpec(
+                i,
+                float(rng.uniform(-30, 140)),
+                float(rng.choice([3.5, 7.0])),
+                vx=float(rng.uniform(0, 14)),
+                label=str(rng.choice(["car", "car", "truck", "pedestrian"])),
+            )
+            for i in range(22)
+        ]  # neighbouring lanes
+        agents += [
+            AgentSpec(50 + i, float(rng.uniform(50, 140)), 0.0, vx=float(rng.uniform(10, 14))) for i in range(5)
+        ]  # the ego lane: traffic ahead driving away
+        agents += [
+            AgentSpec(100 + i, float(rng.uniform(10, 120)), 8.9, label="traffic_cone", length=0.5, width=0.5)
+            for i in range(3)
+        ]
+        road = RoadSpec(
+            lanes=(0, 1, 2), segment=10.0, intersection=(70.0, 90.0), red_light=(70.0, 90.0) if k % 2 else None
+        )
         clip = straight_clip(ego_speed=float(rng.uniform(3, 14)), agents=agents, road=road, token=f"bench{k}")
         items.append((PDMScenario.from_clip(clip), ConstantVelocityAgent().plan(clip)))
     return items
@@ -69,8 +80,14 @@ def baseline(rev: str, scenes: int, workers: int) -> dict:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "src"], check=True, capture_output=True)
         subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
         env = dict(os.environ, PYTHONPATH=str(Path(tmp) / "src"))
-        run = subprocess.run([sys.executable, __file__, "--scenes", str(scenes), "--workers", str(workers), "--json"],
-                             env=env, check=True, capture_output=True, text=True, cwd=tmp)
+        run = subprocess.run(
+            [sys.executable, __file__, "--scenes", str(scenes), "--workers", str(workers), "--json"],
+            env=env,
+            check=True,
+            capture_output=True,
+            text=True,
+            cwd=tmp,
+        )
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
@@ -90,10 +107,12 @@ def main() -> None:
     print(f"scenes: {args.scenes}, workers: {workers} of {os.cpu_count()} cores")
     for name, result in rows.items():
         for version, r in result.items():
-            print(f"{name:>20} {version}: 1 core {r['one']:.2f} scenes/s | {workers} workers {r['many']:.2f} scenes/s "
-                  f"(x{r['many'] / r['one']:.2f}) | navtest {NAVTEST_SCENES} scenes: "
-                  f"{NAVTEST_SCENES / r['one'] / 60:.1f} min on 1 core, {NAVTEST_SCENES / r['many'] / 60:.1f} min "
-                  f"with {workers} workers | mean score {r['score']:.3f}")
+            print(
+                f"{name:>20} {version}: 1 core {r['one']:.2f} scenes/s | {workers} workers {r['many']:.2f} scenes/s "
+                f"(x{r['many'] / r['one']:.2f}) | navtest {NAVTEST_SCENES} scenes: "
+                f"{NAVTEST_SCENES / r['one'] / 60:.1f} min on 1 core, {NAVTEST_SCENES / r['many'] / 60:.1f} min "
+                f"with {workers} workers | mean score {r['score']:.3f}"
+            )
     if args.baseline:
         base, new = rows[f"baseline {args.baseline}"], rows["this tree"]
         print("speed-up (1 core): " + ", ".join(f"{v} x{new[v]['one'] / base[v]['one']:.2f}" for v in new))

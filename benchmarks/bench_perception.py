@@ -41,8 +41,11 @@ TIME_KEYS = ("img", "ego2img", "ego2global", "timestamp", "frame_valid")  # the 
 def compose_default(world: Path, lr: float, overrides: list[str]):
     os.environ.setdefault("UNITED_ROOT", str(ROOT))
     with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
-        cfg = compose("train", overrides=[f"data.source.root={world}", f"model.optimizer.lr={lr}", *overrides],
-                      return_hydra_config=True)
+        cfg = compose(
+            "train",
+            overrides=[f"data.source.root={world}", f"model.optimizer.lr={lr}", *overrides],
+            return_hydra_config=True,
+        )
     with open_dict(cfg):
         cfg.hydra.runtime.output_dir = cfg.paths.output_dir = str(world.parent / "run")
         cfg.hydra.job.num = 0
@@ -61,7 +64,7 @@ def fixed_batch(cfg, num_clips: int) -> dict:
 
 def history_frame(batch: dict, k: int) -> dict:
     """Frame k of every clip as a batch of its own, at a scene start (the memory bank starts empty)."""
-    out = {**batch, **{key: batch[key][:, k:k + 1] for key in TIME_KEYS}}
+    out = {**batch, **{key: batch[key][:, k : k + 1] for key in TIME_KEYS}}
     out["scene_start"] = torch.ones_like(batch["scene_start"])
     return out
 
@@ -146,9 +149,12 @@ def free_queries(net, batch: dict, args) -> None:
         if step % args.every == 0:
             with torch.no_grad():
                 r = scored(net.perception_outputs(out), batch)
-            print(f"| {step} | " + " | ".join(f"{float(losses[k]):.3f}" for k in LOSS_COLUMNS)
-                  + f" | {r['det/mAP']:.3f} | {r['det/NDS']:.3f} | {r['map/mAP']:.3f} | {time.time() - start:.0f} |",
-                  flush=True)
+            print(
+                f"| {step} | "
+                + " | ".join(f"{float(losses[k]):.3f}" for k in LOSS_COLUMNS)
+                + f" | {r['det/mAP']:.3f} | {r['det/NDS']:.3f} | {r['map/mAP']:.3f} | {time.time() - start:.0f} |",
+                flush=True,
+            )
         opt.zero_grad()
         losses["loss"].backward()
         opt.step()
@@ -161,9 +167,12 @@ def main() -> None:
     p.add_argument("--every", type=int, default=100, help="evaluate every N steps")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--world", type=Path, default=Path("/tmp/united_bench_perception/nuscenes6_64x128_n10_f10"),
-                   help="synthetic world (generated when absent: 10 scenes of 10 frames at 64x128, one clip per "
-                        "training scene)")
+    p.add_argument(
+        "--world",
+        type=Path,
+        default=Path("/tmp/united_bench_perception/nuscenes6_64x128_n10_f10"),
+        help="synthetic world (generated when absent: 10 scenes of 10 frames at 64x128, one clip per training scene)",
+    )
     p.add_argument("--freeze-backbone", action="store_true", help="untrained, cached image features")
     p.add_argument("--free-queries", action="store_true", help="free latents into the last block's heads, no decoder")
     p.add_argument("overrides", nargs="*", help="extra Hydra overrides, e.g. model.net.loss_weights.map/pts=5")
@@ -181,8 +190,10 @@ def main() -> None:
         return free_queries(net, batch, args)
     opt = optimizer(cfg, net)
     print("as evaluated: DDIM + ARS from noise (the validation path); t=0 clean: one pass at t = 0 from the anchors")
-    print("| step | loss | det/cls | det/box | map/cls | map/pts | det mAP | det NDS | map mAP "
-          "| det mAP t=0 clean | det NDS t=0 clean | map mAP t=0 clean | s |")
+    print(
+        "| step | loss | det/cls | det/box | map/cls | map/pts | det mAP | det NDS | map mAP "
+        "| det mAP t=0 clean | det NDS t=0 clean | map mAP t=0 clean | s |"
+    )
     print("|" + "---|" * 13)
     start, shown = time.time(), {}
     for step in range(args.steps + 1):
@@ -190,9 +201,14 @@ def main() -> None:
             scores = evaluate(net, batch, args.seed)
             with clean_single_pass(net):
                 clean = evaluate(net, batch, args.seed)
-            print(f"| {step} | " + " | ".join(f"{shown.get(k, float('nan')):.3f}" for k in LOSS_COLUMNS) + " | "
-                  + " | ".join(f"{r[k]:.3f}" for r in (scores, clean) for k in ("det/mAP", "det/NDS", "map/mAP"))
-                  + f" | {time.time() - start:.0f} |", flush=True)
+            print(
+                f"| {step} | "
+                + " | ".join(f"{shown.get(k, float('nan')):.3f}" for k in LOSS_COLUMNS)
+                + " | "
+                + " | ".join(f"{r[k]:.3f}" for r in (scores, clean) for k in ("det/mAP", "det/NDS", "map/mAP"))
+                + f" | {time.time() - start:.0f} |",
+                flush=True,
+            )
         if step == args.steps:
             break
         torch.manual_seed(args.seed * 100003 + step)  # t, noise and dropout of this step

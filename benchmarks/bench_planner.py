@@ -72,8 +72,9 @@ def row(name: str, plans: dict[int, np.ndarray], dataset) -> str:
     stream = PDMStream()
     clips = {i: dataset.get_clip(i) for i in sorted(plans)}
     results = score_many([stream.item(clips[i], plans[i]) for i in clips], "v1")
-    l2 = np.mean([np.linalg.norm(plans[i][:, :2] - clips[i].current.ego_future.poses[:, :2], axis=-1).mean()
-                  for i in clips])
+    l2 = np.mean(
+        [np.linalg.norm(plans[i][:, :2] - clips[i].current.ego_future.poses[:, :2], axis=-1).mean() for i in clips]
+    )
     cells = [f"{np.mean([getattr(r, k) for r in results]):.3f}" for k in TERMS]
     rough = np.mean([roughness(plans[i]) for i in clips])
     return f"| {name} | " + " | ".join(cells) + f" | {l2:.2f} | {rough:.2f} |"
@@ -93,10 +94,13 @@ def main() -> None:
         for variant in ("as evaluated", "clean start", "oracle selection"):
             print(row(f"UniTeD, {variant}", model_plans(net, datamodule, variant), dataset), flush=True)
         print(row("nearest clean anchor, no network", anchor_plans(net, datamodule), dataset), flush=True)
-    baselines = {name: {i: build_agent(name).plan(dataset.get_clip(i)) for i in range(len(dataset))}
-                 for name in ("constant_velocity", "expert")}
-    derived = {i: yaw_from_waypoints(torch.as_tensor(p[None, :, :2]))[0].numpy()
-               for i, p in baselines["expert"].items()}
+    baselines = {
+        name: {i: build_agent(name).plan(dataset.get_clip(i)) for i in range(len(dataset))}
+        for name in ("constant_velocity", "expert")
+    }
+    derived = {
+        i: yaw_from_waypoints(torch.as_tensor(p[None, :, :2]))[0].numpy() for i, p in baselines["expert"].items()
+    }
     print(row("logged (x, y), heading from the waypoints", derived, dataset), flush=True)
     for name, plans in baselines.items():
         print(row(name, plans, dataset), flush=True)

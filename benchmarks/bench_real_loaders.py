@@ -45,6 +45,7 @@ LOADERS = {"NAVSIM": (8, (1080, 1920)), "nuScenes": (6, (900, 1600))}  # views, 
 
 # ---------------------------------------------------------------- fixtures (this tree only)
 
+
 def texture(hw: tuple[int, int], seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     coarse = cv2.resize(rng.integers(0, 255, (hw[0] // 40, hw[1] // 40, 3), dtype=np.uint8), hw[::-1])
@@ -60,6 +61,7 @@ def retexture(root: Path, hw: tuple[int, int]) -> None:
 def write_data(out: Path) -> None:
     sys.path.insert(0, str(ROOT))
     from tests.fixtures import navsim_fixture, nuscenes_fixture
+
     nav = navsim_fixture.write_navsim(out / "navsim", n_frames=24)
     retexture(out / "navsim" / "sensor_blobs", LOADERS["NAVSIM"][1])
     nuscenes_fixture.SCENES = {"scene-0001": 16, "scene-0002": 3}  # a longer stream than the tests need
@@ -70,11 +72,13 @@ def write_data(out: Path) -> None:
 
 # ---------------------------------------------------------------- measurement (this tree or the baseline's src/)
 
+
 def dataset(name: str, data: Path, cache: int | None):
     """(ClipDataset at the paper input, its source); ``cache`` None = the baseline's loader (no such options)."""
     from united.data.clips import ClipDataset
     from united.data.navsim import NavsimSource
     from united.data.nuscenes import NuScenesSource
+
     opts = {} if cache is None else {"image_hw": PAPER_HW, "image_cache": cache}
     meta = json.loads((data / "meta.json").read_text())
     if name == "NAVSIM":
@@ -110,11 +114,15 @@ def decode_ms(data: Path) -> dict:
     out = {}
     for name, (_, hw) in LOADERS.items():
         buf = np.fromfile(next((data / ("navsim" if name == "NAVSIM" else "nusc")).rglob("*.jpg")), np.uint8)
-        ways = {"full decode + area resize": lambda: cv2.resize(cv2.imdecode(buf, cv2.IMREAD_COLOR), PAPER_HW[::-1],
-                                                                 interpolation=cv2.INTER_AREA),
-                "1/2 decode + bilinear": lambda: cv2.resize(cv2.imdecode(buf, cv2.IMREAD_REDUCED_COLOR_2),
-                                                            PAPER_HW[::-1], interpolation=cv2.INTER_LINEAR),
-                "1/8 decode (entropy floor)": lambda: cv2.imdecode(buf, cv2.IMREAD_REDUCED_COLOR_8)}
+        ways = {
+            "full decode + area resize": lambda: cv2.resize(
+                cv2.imdecode(buf, cv2.IMREAD_COLOR), PAPER_HW[::-1], interpolation=cv2.INTER_AREA
+            ),
+            "1/2 decode + bilinear": lambda: cv2.resize(
+                cv2.imdecode(buf, cv2.IMREAD_REDUCED_COLOR_2), PAPER_HW[::-1], interpolation=cv2.INTER_LINEAR
+            ),
+            "1/8 decode (entropy floor)": lambda: cv2.imdecode(buf, cv2.IMREAD_REDUCED_COLOR_8),
+        }
         for way, fn in ways.items():
             fn()
             start = time.process_time()
@@ -126,12 +134,15 @@ def decode_ms(data: Path) -> dict:
 
 def measure(data: Path) -> dict:
     import torch
+
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
     from united.data.navsim import NavsimSource
+
     new = "image_hw" in inspect.signature(NavsimSource).parameters
-    result = {f"{name}|{order}": loader_rate(name, data, order, new) for name in LOADERS
-              for order in ("training", "stream")}
+    result = {
+        f"{name}|{order}": loader_rate(name, data, order, new) for name in LOADERS for order in ("training", "stream")
+    }
     if new and torch.cuda.is_available():
         result["NAVSIM|training, decode_device=cuda"] = cuda_rate(data)
     return {"loaders": result, "decode_ms": decode_ms(data) if new else {}}
@@ -148,22 +159,33 @@ def cuda_rate(data: Path) -> dict:
 def run(data: Path, src_dir: Path | None) -> dict:
     """``measure`` in a fresh process, with ``src_dir`` (a baseline's src/) first on the path when given."""
     env = dict(os.environ, **({"PYTHONPATH": str(src_dir)} if src_dir else {}))
-    proc = subprocess.run([sys.executable, __file__, "--measure", str(data)], env=env, check=True,
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, __file__, "--measure", str(data)], env=env, check=True, capture_output=True, text=True
+    )
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def median(runs: list[dict]) -> dict:
     """Per loader and order, the median over rounds of each figure."""
-    return {k: {f: float(np.median([r["loaders"][k][f] for r in runs])) for f in v}
-            for k, v in runs[0]["loaders"].items()}
+    return {
+        k: {f: float(np.median([r["loaders"][k][f] for r in runs])) for f in v} for k, v in runs[0]["loaders"].items()
+    }
 
 
 def speedups(runs: dict) -> dict:
     """Median over rounds of after / before frames per CPU-second, each round's pair measured back to back."""
-    return {k: float(np.median([a["loaders"][k]["fps"] / b["loaders"][k]["fps"]
-                                for a, b in zip(runs["after"], runs["before"])]))
-            for k in runs["before"][0]["loaders"]} if runs["before"] else {}
+    return (
+        {
+            k: float(
+                np.median(
+                    [a["loaders"][k]["fps"] / b["loaders"][k]["fps"] for a, b in zip(runs["after"], runs["before"])]
+                )
+            )
+            for k in runs["before"][0]["loaders"]
+        }
+        if runs["before"]
+        else {}
+    )
 
 
 def main() -> None:
@@ -181,8 +203,9 @@ def main() -> None:
         write_data(tmp / "data")
         old_src = None
         if args.baseline:
-            archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.baseline, "src"], check=True,
-                                     capture_output=True)
+            archive = subprocess.run(
+                ["git", "-C", str(ROOT), "archive", args.baseline, "src"], check=True, capture_output=True
+            )
             subprocess.run(["tar", "-x", "-C", str(tmp)], input=archive.stdout, check=True)
             old_src = tmp / "src"
         runs = {"before": [], "after": []}
@@ -197,12 +220,18 @@ def report(runs: dict, args) -> None:
     after, ratio = median(runs["after"]), speedups(runs)
     before = median(runs["before"]) if runs["before"] else {}
     need = GPU_CLIPS * CLIP_FRAMES / args.step_s
-    print(f"paper input {PAPER_HW[1]}x{PAPER_HW[0]}, 1 thread, medians of {args.rounds} rounds"
-          + (f", before = {args.baseline}" if before else ""))
-    print(f"GPU need: {GPU_CLIPS} clips x {CLIP_FRAMES} frames per step / {args.step_s:g} s assumed step "
-          f"= {need:.0f} frames/s per GPU")
-    print("| loader | order | frames/CPU-s before | after | speed-up | wall frames/s before / after "
-          "| images decoded per sample before / after | cores per GPU before / after |")
+    print(
+        f"paper input {PAPER_HW[1]}x{PAPER_HW[0]}, 1 thread, medians of {args.rounds} rounds"
+        + (f", before = {args.baseline}" if before else "")
+    )
+    print(
+        f"GPU need: {GPU_CLIPS} clips x {CLIP_FRAMES} frames per step / {args.step_s:g} s assumed step "
+        f"= {need:.0f} frames/s per GPU"
+    )
+    print(
+        "| loader | order | frames/CPU-s before | after | speed-up | wall frames/s before / after "
+        "| images decoded per sample before / after | cores per GPU before / after |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for key, a in after.items():
         name, order = key.split("|")
@@ -210,8 +239,15 @@ def report(runs: dict, args) -> None:
 
         def pair(field: str, fmt: str, f=lambda v: v) -> str:
             return f"{format(f(b[field]), fmt) if b else '-'} / {format(f(a[field]), fmt)}"
-        cells = [f"{b['fps']:.2f}" if b else "-", f"{a['fps']:.2f}", f"{ratio[key]:.2f}x" if key in ratio else "-",
-                 pair("wall_fps", ".2f"), pair("images_per_sample", ".1f"), pair("fps", ".1f", lambda v: need / v)]
+
+        cells = [
+            f"{b['fps']:.2f}" if b else "-",
+            f"{a['fps']:.2f}",
+            f"{ratio[key]:.2f}x" if key in ratio else "-",
+            pair("wall_fps", ".2f"),
+            pair("images_per_sample", ".1f"),
+            pair("fps", ".1f", lambda v: need / v),
+        ]
         print(f"| {name} | {order} | " + " | ".join(cells) + " |")
     print("CPU ms per image (1 thread), this tree's run:")
     for way, ms in runs["after"][-1]["decode_ms"].items():

@@ -31,16 +31,22 @@ def pdms_table(scenes: int, seed: int = 0) -> None:
     with tempfile.TemporaryDirectory() as root:
         generate_dataset(root, settings)
         source = SyntheticSource(root)
-        clips = [ds.get_clip(i) for split in ("train", "val", "test")
-                 for ds in [ClipDataset(source, split, n_hist=3, n_future=8, with_images=False)] for i in range(len(ds))]
+        clips = [
+            ds.get_clip(i)
+            for split in ("train", "val", "test")
+            for ds in [ClipDataset(source, split, n_hist=3, n_future=8, with_images=False)]
+            for i in range(len(ds))
+        ]
     scenarios, scorer = [PDMScenario.from_clip(c) for c in clips], PDMScorer("v1")
     print(f"{len(clips)} clips from {scenes} scenes (seed {seed})")
     print("| planner | PDMS | NC | DAC | TTC | EP | C |\n|---|---|---|---|---|---|---|")
     for name in ("expert", "constant_velocity", "stationary"):
         agent = build_agent(name)
         m = mean_scores([scorer.score(s, agent.plan(c)) for s, c in zip(scenarios, clips)])
-        print(f"| {name} | {m['score']:.3f} | {m['nc']:.3f} | {m['dac']:.3f} | {m['ttc']:.3f} | {m['ep']:.3f} | "
-              f"{m['comfort']:.3f} |")
+        print(
+            f"| {name} | {m['score']:.3f} | {m['nc']:.3f} | {m['dac']:.3f} | {m['ttc']:.3f} | {m['ep']:.3f} | "
+            f"{m['comfort']:.3f} |"
+        )
 
 
 if __name__ == "__main__":
@@ -55,5 +61,7 @@ if __name__ == "__main__":
     print(f"nuscenes6 96x192 : {base_wall:.2f} frames/s wall, {base_cpu:.2f} frames/CPU-s")
     for rig, size in (("navsim8", (96, 192)), ("nuscenes6", (352, 640))):
         wall, cpu = measure(args.scenes, size, rig)
-        print(f"{rig} {size[0]}x{size[1]} : {wall:.2f} frames/s wall, {cpu:.2f} frames/CPU-s "
-              f"(CPU ratio to default {cpu / base_cpu:.2f})")
+        print(
+            f"{rig} {size[0]}x{size[1]} : {wall:.2f} frames/s wall, {cpu:.2f} frames/CPU-s "
+            f"(CPU ratio to default {cpu / base_cpu:.2f})"
+        )

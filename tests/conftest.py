@@ -34,14 +34,21 @@ def tiny_overrides(world: dict[str, Path], tmp_path: Path) -> list[str]:
     a = world["anchors"]
     return [
         f"data.source.root={world['root']}",
-        f"data.prepare.scenes={TINY['scenes']}", f"data.prepare.frames={TINY['frames']}",
+        f"data.prepare.scenes={TINY['scenes']}",
+        f"data.prepare.frames={TINY['frames']}",
         f"data.image_hw=[{TINY['image_size'][0]},{TINY['image_size'][1]}]",
-        "data.batch_size=2", "data.num_workers=0",
-        f"anchors.files.agent={a}/agent.npy", f"anchors.files.map={a}/map.npy", f"anchors.files.plan={a}/plan.npy",
+        "data.batch_size=2",
+        "data.num_workers=0",
+        f"anchors.files.agent={a}/agent.npy",
+        f"anchors.files.map={a}/map.npy",
+        f"anchors.files.plan={a}/plan.npy",
         "model.scheduler.warmup_steps=1",
-        "trainer.max_epochs=1", "trainer.check_val_every_n_epoch=1", "trainer.limit_train_batches=2",
+        "trainer.max_epochs=1",
+        "trainer.check_val_every_n_epoch=1",
+        "trainer.limit_train_batches=2",
         "trainer.limit_val_batches=2",
-        "trainer.limit_test_batches=2", "trainer.enable_model_summary=false",
+        "trainer.limit_test_batches=2",
+        "trainer.enable_model_summary=false",
         f"paths.log_dir={tmp_path / 'logs'}",
     ]
 
@@ -74,6 +81,7 @@ def trained_run(tiny_world, tmp_path_factory) -> tuple[DictConfig, dict]:
 @pytest.fixture
 def make_cfg(tiny_world, tmp_path):
     """``make_cfg("train", [extra overrides])`` -> a composed config on the tiny world, output under tmp_path."""
+
     def make(config_name: str = "train", extra: list[str] | None = None, out: str = "run") -> DictConfig:
         return compose_cfg(config_name, tiny_overrides(tiny_world, tmp_path) + list(extra or []), tmp_path / out)
 

@@ -23,17 +23,31 @@ def frame(i: int, rng) -> Frame:
     boxes = np.zeros((n, 7), np.float32)
     boxes[:, :3] = CENTRES + rng.normal(0, 0.1, (n, 3))
     boxes[:, 3:6] = [4.0, 2.0, 1.5]
-    agents = Agents(boxes, np.zeros((n, 2), np.float32), np.zeros(n, np.int64), np.arange(n), np.zeros((n, 12, 2)),
-                    np.zeros((n, 12), bool))
+    agents = Agents(
+        boxes,
+        np.zeros((n, 2), np.float32),
+        np.zeros(n, np.int64),
+        np.arange(n),
+        np.zeros((n, 12, 2)),
+        np.zeros((n, 12), bool),
+    )
     speed = 8.0 if i % 2 else 2.0  # two trajectory modes
     poses = np.zeros((8, 3), np.float32)
     poses[:, 0] = speed * 0.5 * np.arange(1, 9)
     path = np.stack([np.arange(1, 21), np.zeros(20)], 1).astype(np.float32)
     lines = [np.array([[-10.0, 3.0 * (i % 2)], [10.0, 3.0 * (i % 2)]])]
     cams = Cameras(("C",), np.eye(3)[None].astype(np.float32), np.eye(4)[None].astype(np.float32), (4, 4))
-    return Frame(f"t{i}", "s", i, 0.5 * i, cams, EgoState(np.eye(4), np.zeros(2), np.zeros(2)), agents,
-                 MapData(lines=lines, line_labels=np.zeros(1, np.int64)),
-                 EgoFuture(poses, np.ones(8, bool), path, np.ones(20, bool), np.full(6, speed), np.ones(6, bool)))
+    return Frame(
+        f"t{i}",
+        "s",
+        i,
+        0.5 * i,
+        cams,
+        EgoState(np.eye(4), np.zeros(2), np.zeros(2)),
+        agents,
+        MapData(lines=lines, line_labels=np.zeros(1, np.int64)),
+        EgoFuture(poses, np.ones(8, bool), path, np.ones(20, bool), np.full(6, speed), np.ones(6, bool)),
+    )
 
 
 class ClusteredSource:
@@ -101,16 +115,28 @@ def test_cli_with_a_hydra_config(tmp_path):
     conf = tmp_path / "conf"
     (conf / "data").mkdir(parents=True)
     (conf / "data" / "navsim_fixture.yaml").write_text(
-        f"source:\n  _target_: united.data.navsim.NavsimSource\n  root: {data['root']}\n"
-        "  split_logs: {train: mini}\n")
+        f"source:\n  _target_: united.data.navsim.NavsimSource\n  root: {data['root']}\n  split_logs: {{train: mini}}\n"
+    )
     (conf / "anchors.yaml").write_text(
         "defaults:\n  - data: navsim_fixture\n  - _self_\n"
         f"out_dir: {tmp_path / 'out'}\ncounts: {{agent: 2, map: 0, plan: 2, path: 0, traj6: 1}}\n"
-        "file_name: '{kind}_{count}.npy'\n")
+        "file_name: '{kind}_{count}.npy'\n"
+    )
     root = Path(__file__).resolve().parents[1]
-    res = subprocess.run([sys.executable, "-m", "united.anchors", f"--config-path={conf}", "--config-name=anchors",
-                          "hydra.run.dir=" + str(tmp_path / "hydra")], capture_output=True, text=True, cwd=root,
-                         timeout=120)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "united.anchors",
+            f"--config-path={conf}",
+            "--config-name=anchors",
+            "hydra.run.dir=" + str(tmp_path / "hydra"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     assert np.load(tmp_path / "out" / "plan_2.npy").shape == (2, 8, 2)
     assert np.load(tmp_path / "out" / "agent_2.npy").shape == (2, 11)
@@ -137,8 +163,9 @@ def _network(data_dir: Path, overrides: list[str]):
 
 def test_an_anchor_count_override_is_used_or_refused_never_ignored(tmp_path):
     counts = {"agent": 3, "map": 2, "plan": 2, "path": 1, "traj6": 2}
-    build_anchors(ClusteredSource(), "train", counts, tmp_path / "anchors" / "synthetic",
-                  file_name="{kind}_{count}.npy")
+    build_anchors(
+        ClusteredSource(), "train", counts, tmp_path / "anchors" / "synthetic", file_name="{kind}_{count}.npy"
+    )
     override = [f"anchors.counts.{k}={v}" for k, v in counts.items()]
     net = _network(tmp_path, override)
     assert (net.num_anchors("agent"), net.num_anchors("map"), net.num_anchors("plan")) == (3, 2, 2)

@@ -67,25 +67,33 @@ def load_anchor(task: str, source) -> torch.Tensor:
         raise AnchorError(f"{where}: shape {a.shape} holds no anchors (expected (N, ...) with N >= 1)")
     bad = ~np.isfinite(a.reshape(len(a), -1)).all(1)
     if bad.any():
-        raise AnchorError(f"{where}: {int(bad.sum())} of {len(a)} anchors hold NaN or inf (first: anchor "
-                          f"{int(bad.argmax())}); rebuild them with `python -m united.anchors`")
+        raise AnchorError(
+            f"{where}: {int(bad.sum())} of {len(a)} anchors hold NaN or inf (first: anchor "
+            f"{int(bad.argmax())}); rebuild them with `python -m united.anchors`"
+        )
     if expected is not None and len(a) != expected:
-        raise AnchorError(f"{where}: holds {len(a)} anchors, its name says {expected}; rebuild it with "
-                          f"`python -m united.anchors anchors.counts.{counted['kind']}={expected}`")
+        raise AnchorError(
+            f"{where}: holds {len(a)} anchors, its name says {expected}; rebuild it with "
+            f"`python -m united.anchors anchors.counts.{counted['kind']}={expected}`"
+        )
     return torch.as_tensor(a, dtype=torch.float32)
 
 
 def _missing_anchor(task: str, path: Path, counted: re.Match | None) -> str:
     """The refusal for an absent anchor file; for a counted name it names the count option and the cached counts."""
     if not counted:
-        return (f"anchor file for task {task!r} not found: {path}; build it with "
-                f"`python -m united.anchors anchors={path.parent.name}`")
+        return (
+            f"anchor file for task {task!r} not found: {path}; build it with "
+            f"`python -m united.anchors anchors={path.parent.name}`"
+        )
     kind, count = counted["kind"], counted["count"]
     cached = sorted(p.name for p in path.parent.glob(f"{kind}_*.npy") if COUNTED_NAME.fullmatch(p.name))
     have = f"{path.parent} has {', '.join(cached)}" if cached else f"{path.parent} has no {kind} anchors"
-    return (f"anchors.counts.{kind}={count}: no anchor file {path} for task {task!r} ({have}); build it with "
-            f"`python -m united.anchors anchors={path.parent.name} anchors.counts.{kind}={count}` (k-means over the "
-            f"training split, cached beside the others) or choose a count that is there")
+    return (
+        f"anchors.counts.{kind}={count}: no anchor file {path} for task {task!r} ({have}); build it with "
+        f"`python -m united.anchors anchors={path.parent.name} anchors.counts.{kind}={count}` (k-means over the "
+        f"training split, cached beside the others) or choose a count that is there"
+    )
 
 
 def kmeans(data: np.ndarray, k: int, seed: int = 0, iters: int = 50) -> np.ndarray:
@@ -116,8 +124,14 @@ def collect(source: FrameSource, split: str, max_frames: int | None = None) -> d
         if max_frames and seen >= max_frames:
             break
     log.info("anchors: %d frames of split '%s' from %s", seen, split, source.name)
-    shapes = {"agent": (3,), "agent_size": (3,), "map": (MAP_POINTS, 2), "plan": (8, 2), "path": (20, 2),
-              "traj6": (6, 2)}
+    shapes = {
+        "agent": (3,),
+        "agent_size": (3,),
+        "map": (MAP_POINTS, 2),
+        "plan": (8, 2),
+        "path": (20, 2),
+        "traj6": (6, 2),
+    }
     return {k: np.asarray(v, np.float64).reshape(-1, *shapes[k]) for k, v in gt.items()}
 
 
@@ -146,8 +160,15 @@ def agent_anchors(xyz: np.ndarray, log_size: np.ndarray, k: int, seed: int) -> n
     return out
 
 
-def build_anchors(source: FrameSource, split: str, counts: dict[str, int], out_dir: str | Path, seed: int = 0,
-                  max_frames: int | None = None, file_name: str = "{kind}.npy") -> dict[str, np.ndarray]:
+def build_anchors(
+    source: FrameSource,
+    split: str,
+    counts: dict[str, int],
+    out_dir: str | Path,
+    seed: int = 0,
+    max_frames: int | None = None,
+    file_name: str = "{kind}.npy",
+) -> dict[str, np.ndarray]:
     """Cluster the GT of ``split`` into ``counts[kind]`` anchors per kind, write the .npy files (named by
     ``file_name``, with ``{kind}`` and ``{count}``) and add them to the report (keyed by file name)."""
     unknown = set(counts) - set(KINDS)
@@ -163,9 +184,11 @@ def build_anchors(source: FrameSource, split: str, counts: dict[str, int], out_d
         data = gt[kind]
         distinct = len(np.unique(data.reshape(len(data), -1), axis=0))  # k-means++ draws NaN centres past it
         if distinct < k:
-            raise ValueError(f"anchors: counts.{kind} = {k} but split '{split}' of {source.name} has only "
-                             f"{len(data)} ground-truth samples for '{kind}' ({distinct} distinct); lower "
-                             f"counts.{kind}")
+            raise ValueError(
+                f"anchors: counts.{kind} = {k} but split '{split}' of {source.name} has only "
+                f"{len(data)} ground-truth samples for '{kind}' ({distinct} distinct); lower "
+                f"counts.{kind}"
+            )
         if kind == "agent":
             anchors[kind] = agent_anchors(data, gt["agent_size"], k, seed)
             cov = coverage(data, anchors[kind][:, :3])
@@ -193,9 +216,15 @@ def main(cfg) -> None:
     source = instantiate(cfg.data.source)
     if not hasattr(source, "load_frame"):  # a `_partial_: true` factory, as the DataModule receives it
         source = source()
-    build_anchors(source, cfg.get("split", "train"), dict(cfg.counts), cfg.out_dir,
-                  seed=cfg.get("seed", 0), max_frames=cfg.get("max_frames"),
-                  file_name=cfg.get("file_name", "{kind}.npy"))
+    build_anchors(
+        source,
+        cfg.get("split", "train"),
+        dict(cfg.counts),
+        cfg.out_dir,
+        seed=cfg.get("seed", 0),
+        max_frames=cfg.get("max_frames"),
+        file_name=cfg.get("file_name", "{kind}.npy"),
+    )
 
 
 if __name__ == "__main__":

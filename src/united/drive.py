@@ -37,10 +37,18 @@ def drive(cfg: DictConfig) -> dict[str, float]:
     r = cfg.routes
     specs = synthetic_routes(r.scenes, r.seed, r.split, r.n, r.length)
     out_dir = Path(cfg.paths.output_dir)
-    settings = DriveSettings(rig, image_size, float(r.min_timeout),
-                             str(out_dir / "videos") if cfg.video_routes != 0 else None)
-    records = drive_routes(specs, settings, agent=cfg.get("agent"), ckpt_path=cfg.get("ckpt_path"),
-                           device=cfg.device, workers=int(cfg.workers), video_routes=cfg.video_routes)
+    settings = DriveSettings(
+        rig, image_size, float(r.min_timeout), str(out_dir / "videos") if cfg.video_routes != 0 else None
+    )
+    records = drive_routes(
+        specs,
+        settings,
+        agent=cfg.get("agent"),
+        ckpt_path=cfg.get("ckpt_path"),
+        device=cfg.device,
+        workers=int(cfg.workers),
+        video_routes=cfg.video_routes,
+    )
     print(f"route records written to {write_results(out_dir / 'results.json', records)}")
     metrics = {f"closedloop/{k}": v for k, v in summary(records).items()}
     name = cfg.agent or "UniTeD"

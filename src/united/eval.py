@@ -23,12 +23,15 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     if cfg.get("agent"):
         from united.evaluation import evaluate_planner
 
-        metrics = {f"{cfg.split}/{k}": v for k, v in
-                   evaluate_planner(cfg.agent, datamodule, split=cfg.split, cfg=cfg).items()}
+        metrics = {
+            f"{cfg.split}/{k}": v for k, v in evaluate_planner(cfg.agent, datamodule, split=cfg.split, cfg=cfg).items()
+        }
         name = cfg.agent
     else:
         if not cfg.get("ckpt_path"):
-            raise ValueError("united.eval needs ckpt_path=PATH (a checkpoint) or agent=expert|constant_velocity|stationary")
+            raise ValueError(
+                "united.eval needs ckpt_path=PATH (a checkpoint) or agent=expert|constant_velocity|stationary"
+            )
         checkpoint = read_checkpoint(cfg.ckpt_path)
         check_compatible(stored_config(checkpoint, cfg.ckpt_path), cfg, cfg.ckpt_path)
         cfg.backbone.pretrained = False  # the checkpoint's weights replace the initialisation: fetch none

@@ -45,8 +45,9 @@ def evaluate_planner(name: str, datamodule, split: str, cfg: DictConfig) -> dict
     clips = [dataset.get_clip(i) for i in range(len(dataset))]
     items = [stream.item(clip, agent.plan(clip)) for clip in clips]
     metric = PDMSMetric(version, sync_on_compute=False)
-    metric.update([clip.token for clip in clips], score_many(items, version=version,
-                                                             workers=cfg.model.get("score_workers") or 1))
+    metric.update(
+        [clip.token for clip in clips], score_many(items, version=version, workers=cfg.model.get("score_workers") or 1)
+    )
     return {k: float(v) for k, v in metric.compute().items()}
 
 

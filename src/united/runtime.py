@@ -40,7 +40,8 @@ def build_datamodule(cfg: DictConfig, stage: str = "fit") -> L.LightningDataModu
             raise DatasetUnavailableError(
                 f"cannot read the dataset of {source._target_} at {source.get('root')}: {err}\n"
                 "See data/README.md for where to download it, the expected layout and the environment "
-                "variables (data.source.root=PATH also works).") from err
+                "variables (data.source.root=PATH also works)."
+            ) from err
     return datamodule
 
 
@@ -52,8 +53,9 @@ def claim_run_dir(cfg: DictConfig) -> None:
     """A run directory holds one run: refuse one that already holds another run's checkpoints or metrics, unless
     this run resumes from it or ``overwrite=true`` (which removes them first)."""
     out = Path(cfg.paths.output_dir)
-    previous = [p for p in (out / "checkpoints", out / "metrics.json")
-                if p.is_file() or p.is_dir() and any(p.iterdir())]
+    previous = [
+        p for p in (out / "checkpoints", out / "metrics.json") if p.is_file() or p.is_dir() and any(p.iterdir())
+    ]
     resume = cfg.get("ckpt_path")
     if not previous or not is_rank_zero() or resume and Path(resume).resolve().is_relative_to(out.resolve()):
         return
@@ -61,7 +63,8 @@ def claim_run_dir(cfg: DictConfig) -> None:
         raise RunDirectoryError(
             f"run directory {out} already holds another run ({', '.join(p.name for p in previous)}): resume it with "
             f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}, pick another hydra.run.dir, or pass overwrite=true "
-            "to replace it")
+            "to replace it"
+        )
     log.warning("overwrite=true: removing %s", ", ".join(map(str, previous)))
     for p in previous:
         if p.is_dir():

@@ -12,8 +12,7 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig
 
-from united.runtime import (build_datamodule, build_system, build_trainer, claim_run_dir, evaluate_baselines,
-                            finish_run)
+from united.runtime import build_datamodule, build_system, build_trainer, claim_run_dir, evaluate_baselines, finish_run
 from united.utils.checkpoint import check_compatible, read_checkpoint, united_config
 from united.utils.records import format_table, to_float_dict, write_metrics
 

@@ -43,9 +43,12 @@ class TrajectorySampling:
         return hash((self.num_poses, self.time_horizon, self.interval_length))
 
     def __eq__(self, other: object) -> bool:
-        return (isinstance(other, TrajectorySampling) and other.num_poses == self.num_poses
-                and math.isclose(other.time_horizon, self.time_horizon)
-                and math.isclose(other.interval_length, self.interval_length))
+        return (
+            isinstance(other, TrajectorySampling)
+            and other.num_poses == self.num_poses
+            and math.isclose(other.time_horizon, self.time_horizon)
+            and math.isclose(other.interval_length, self.interval_length)
+        )
 
 
 @dataclass
@@ -141,29 +144,46 @@ def quaternion_yaw(q) -> float:
 def agent_input(frames: list[dict], sensor_blobs: Path, config: SensorConfig, num_history: int = 4) -> AgentInput:
     """``AgentInput.from_scene_dict_list``: poses relative to the last input frame, images as PIL loads them
     (RGB; read with cv2 here)."""
-    poses = np.array([[*f["ego2global_translation"][:2], quaternion_yaw(f["ego2global_rotation"])]
-                      for f in frames[:num_history]], np.float64)
+    poses = np.array(
+        [[*f["ego2global_translation"][:2], quaternion_yaw(f["ego2global_rotation"])] for f in frames[:num_history]],
+        np.float64,
+    )
     local = relative_se2(poses[-1], poses)
     statuses, cameras = [], []
     for i, f in enumerate(frames[:num_history]):
         state = f["ego_dynamic_state"]
-        statuses.append(EgoStatus(np.array(local[i], np.float32), np.array(state[:2], np.float32),
-                                  np.array(state[2:], np.float32), f["driving_command"]))
+        statuses.append(
+            EgoStatus(
+                np.array(local[i], np.float32),
+                np.array(state[:2], np.float32),
+                np.array(state[2:], np.float32),
+                f["driving_command"],
+            )
+        )
         names, cams = config.get_sensors_at_iteration(i), {}
         for key, cam in f["cams"].items():
-            cams[key.lower()] = Camera(
-                image=cv2.cvtColor(cv2.imread(str(sensor_blobs / cam["data_path"])), cv2.COLOR_BGR2RGB),
-                sensor2lidar_rotation=cam["sensor2lidar_rotation"],
-                sensor2lidar_translation=cam["sensor2lidar_translation"], intrinsics=cam["cam_intrinsic"],
-                distortion=cam["distortion"], camera_path=cam["data_path"]) if key.lower() in names else Camera()
+            cams[key.lower()] = (
+                Camera(
+                    image=cv2.cvtColor(cv2.imread(str(sensor_blobs / cam["data_path"])), cv2.COLOR_BGR2RGB),
+                    sensor2lidar_rotation=cam["sensor2lidar_rotation"],
+                    sensor2lidar_translation=cam["sensor2lidar_translation"],
+                    intrinsics=cam["cam_intrinsic"],
+                    distortion=cam["distortion"],
+                    camera_path=cam["data_path"],
+                )
+                if key.lower() in names
+                else Camera()
+            )
         cameras.append(Cameras(**cams))
     return AgentInput(statuses, cameras, [Lidar() for _ in statuses])
 
 
 def install(monkeypatch) -> None:
     """Register the stand-ins as navsim / nuPlan (undone by ``monkeypatch`` at the end of the test)."""
-    classes = {DATACLASSES: (Trajectory, SensorConfig, AgentInput, EgoStatus, Camera, Cameras, Lidar),
-               SAMPLING: (TrajectorySampling,)}
+    classes = {
+        DATACLASSES: (Trajectory, SensorConfig, AgentInput, EgoStatus, Camera, Cameras, Lidar),
+        SAMPLING: (TrajectorySampling,),
+    }
     for path, members in classes.items():
         parts = path.split(".")
         for k in range(1, len(parts) + 1):

@@ -25,12 +25,19 @@ from united.data.schema import Command
 # Bench2DriveZoo team_code/vad_b2d_agent.py: lidar2img of two cameras at 1600 x 900 and lidar2ego, computed there
 # from the collector's rig; ego axes x forward, y left (its converter's), as ours.
 ZOO_LIDAR2IMG = {
-    "CAM_FRONT": [[1.14251841e+03, 8.00000000e+02, 0.0, -9.52000000e+02],
-                  [0.0, 4.50000000e+02, -1.14251841e+03, -8.09704417e+02],
-                  [0.0, 1.0, 0.0, -1.19], [0.0, 0.0, 0.0, 1.0]],
-    "CAM_BACK_LEFT": [[-1.14251841e+03, 8.00000000e+02, 0.0, -6.84385123e+02],
-                      [-4.22861679e+02, -1.53909064e+02, -1.14251841e+03, -4.96004706e+02],
-                      [-9.39692621e-01, -3.42020143e-01, 0.0, -4.92889531e-01], [0.0, 0.0, 0.0, 1.0]]}
+    "CAM_FRONT": [
+        [1.14251841e03, 8.00000000e02, 0.0, -9.52000000e02],
+        [0.0, 4.50000000e02, -1.14251841e03, -8.09704417e02],
+        [0.0, 1.0, 0.0, -1.19],
+        [0.0, 0.0, 0.0, 1.0],
+    ],
+    "CAM_BACK_LEFT": [
+        [-1.14251841e03, 8.00000000e02, 0.0, -6.84385123e02],
+        [-4.22861679e02, -1.53909064e02, -1.14251841e03, -4.96004706e02],
+        [-9.39692621e-01, -3.42020143e-01, 0.0, -4.92889531e-01],
+        [0.0, 0.0, 0.0, 1.0],
+    ],
+}
 ZOO_LIDAR2EGO = np.array([[0.0, 1, 0, -0.39], [-1, 0, 0, 0], [0, 0, 1, 1.84], [0, 0, 0, 1]])
 EARTH = 6378137.0
 
@@ -62,8 +69,11 @@ def test_rig_is_the_collectors_as_the_loader_reads_it():
     specs = {s["id"]: s for s in carla_agent.UniTeDCarlaAgent.sensors(None)}
     assert [i for i in specs if specs[i]["type"] == "sensor.camera.rgb"] == list(CAMERAS)
     assert {(specs[i]["width"], specs[i]["height"]) for i in CAMERAS} == {(1600, 900)}
-    assert {specs[i]["type"] for i in ("IMU", "GPS", "SPEED")} == {"sensor.other.imu", "sensor.other.gnss",
-                                                                   "sensor.speedometer"}
+    assert {specs[i]["type"] for i in ("IMU", "GPS", "SPEED")} == {
+        "sensor.other.imu",
+        "sensor.other.gnss",
+        "sensor.speedometer",
+    }
     assert specs["GPS"]["x"] == specs["IMU"]["x"] == fx.GNSS_X
 
 
@@ -104,8 +114,10 @@ class Drive:
     def route(self):
         points = [self.position(t) for t in (0.0, 0.75, 1.5, 3.0)]  # 3, 6, 12 m ahead
         options = [4, 4, 1, 4]  # RoadOption LANEFOLLOW, ..., LEFT at 6 m
-        gps = [({"lat": lat, "lon": lon, "z": 0.0}, o) for (lat, lon), o in
-               ((carla_geolocation(*p, *self.ref), o) for p, o in zip(points, options))]
+        gps = [
+            ({"lat": lat, "lon": lon, "z": 0.0}, o)
+            for (lat, lon), o in ((carla_geolocation(*p, *self.ref), o) for p, o in zip(points, options))
+        ]
         world = [(SimpleNamespace(location=SimpleNamespace(x=p[0], y=p[1], z=0.0)), o) for p, o in zip(points, options)]
         return gps, world
 
@@ -114,21 +126,28 @@ class Drive:
         lat, lon = carla_geolocation(*gnss, *self.ref)
         compass = math.radians(self.yaw_deg) + math.pi / 2  # 0 = north (-y), clockwise
         imu = np.array([0.3, 0.2, 9.81, 0.0, 0.0, 0.01, compass])
-        return {**{k: (frame, v) for k, v in images.items()}, "GPS": (frame, np.array([lat, lon, 0.0])),
-                "IMU": (frame, imu), "SPEED": (frame, {"speed": self.speed})}
+        return {
+            **{k: (frame, v) for k, v in images.items()},
+            "GPS": (frame, np.array([lat, lon, 0.0])),
+            "IMU": (frame, imu),
+            "SPEED": (frame, {"speed": self.speed}),
+        }
 
 
 def colour_images() -> dict:
     """Camera c is uniform BGRA (10 c, 100, 200, 255): the JPEG round trip (quality 20) keeps it within 10 levels."""
-    return {name: np.broadcast_to(np.array([10 * c, 100, 200, 255], np.uint8), (900, 1600, 4)).copy()
-            for c, name in enumerate(CAMERAS)}
+    return {
+        name: np.broadcast_to(np.array([10 * c, 100, 200, 255], np.uint8), (900, 1600, 4)).copy()
+        for c, name in enumerate(CAMERAS)
+    }
 
 
 @pytest.fixture
 def agent(monkeypatch):
     planner, loaded = build_planner("path_speed", 6), []
-    monkeypatch.setattr(ModelPlanner, "from_checkpoint",
-                        staticmethod(lambda path, device="cpu": loaded.append(path) or planner))
+    monkeypatch.setattr(
+        ModelPlanner, "from_checkpoint", staticmethod(lambda path, device="cpu": loaded.append(path) or planner)
+    )
     agent = carla_agent.UniTeDCarlaAgent("localhost", 2000)
     drive = Drive()
     agent.set_global_plan(*drive.route())
@@ -167,7 +186,8 @@ def test_drive_plans_every_half_second_and_follows_the_plan(agent):
         expected = follower.control(pose, drive.speed)
         assert type(controls[k]) is VehicleControl
         assert (controls[k].throttle, controls[k].steer, controls[k].brake) == pytest.approx(
-            (expected.throttle, expected.steer, expected.brake), abs=1e-6)
+            (expected.throttle, expected.steer, expected.brake), abs=1e-6
+        )
         assert 0 <= controls[k].throttle <= 0.75 and -1 <= controls[k].steer <= 1 and controls[k].brake in (0, 1)
 
 
@@ -180,8 +200,9 @@ def test_bad_sensors_and_checkpoints_are_named(agent, monkeypatch):
     agent.route.options = [4, 99, 99, 99]
     with pytest.raises(ValueError, match="route RoadOption 99"):
         agent.run_step(drive.input_data(0.0, 0, colour_images()), 0.0)
-    monkeypatch.setattr(ModelPlanner, "from_checkpoint",
-                        staticmethod(lambda path, device="cpu": build_planner("trajectory", 8)))
+    monkeypatch.setattr(
+        ModelPlanner, "from_checkpoint", staticmethod(lambda path, device="cpu": build_planner("trajectory", 8))
+    )
     with pytest.raises(ValueError, match="nav.ckpt: the model reads 8 cameras"):
         carla_agent.UniTeDCarlaAgent("localhost", 2000).setup("nav.ckpt")
 
@@ -189,6 +210,7 @@ def test_bad_sensors_and_checkpoints_are_named(agent, monkeypatch):
 @pytest.fixture
 def installed_leaderboard(monkeypatch):
     """Stand-ins of ``carla.VehicleControl`` and the leaderboard's base class under their module paths."""
+
     class CarlaVehicleControl:
         def __init__(self, throttle=0.0, steer=0.0, brake=0.0):
             self.throttle, self.steer, self.brake = throttle, steer, brake
@@ -199,9 +221,12 @@ def installed_leaderboard(monkeypatch):
 
     base = types.ModuleType("leaderboard.autoagents.autonomous_agent")
     base.AutonomousAgent, base.Track = AutonomousAgent, carla_agent.Track
-    modules = {"carla": types.SimpleNamespace(VehicleControl=CarlaVehicleControl), "leaderboard": types.ModuleType(
-        "leaderboard"), "leaderboard.autoagents": types.ModuleType("leaderboard.autoagents"),
-        "leaderboard.autoagents.autonomous_agent": base}
+    modules = {
+        "carla": types.SimpleNamespace(VehicleControl=CarlaVehicleControl),
+        "leaderboard": types.ModuleType("leaderboard"),
+        "leaderboard.autoagents": types.ModuleType("leaderboard.autoagents"),
+        "leaderboard.autoagents.autonomous_agent": base,
+    }
     for name, module in modules.items():
         monkeypatch.setitem(sys.modules, name, module)
     yield importlib.reload(carla_agent), AutonomousAgent, CarlaVehicleControl

@@ -22,8 +22,12 @@ def log(tmp_path_factory):
     source = NavsimSource(str(data["root"]), split_logs={"train": "mini"})
     scene = source.scenes("train")[2]
     start = [f["token"] for f in data["frames"]].index(scene.split("@")[1]) - 3
-    return {"source": source, "scene": scene, "frames": data["frames"][start:start + 4],
-            "blobs": data["root"] / "sensor_blobs" / "mini"}
+    return {
+        "source": source,
+        "scene": scene,
+        "frames": data["frames"][start : start + 4],
+        "blobs": data["root"] / "sensor_blobs" / "mini",
+    }
 
 
 def agent_input(log, config):
@@ -92,8 +96,10 @@ def test_compute_trajectory_streams_the_history_as_the_loader_frames(log):
 
 def test_navsim_classes_where_installed(log, monkeypatch):
     nv.install(monkeypatch)
-    agent = UniTeDAgent(planner=build_planner("trajectory", 8),
-                        trajectory_sampling=nv.TrajectorySampling(time_horizon=4, interval_length=0.5))
+    agent = UniTeDAgent(
+        planner=build_planner("trajectory", 8),
+        trajectory_sampling=nv.TrajectorySampling(time_horizon=4, interval_length=0.5),
+    )
     config = agent.get_sensor_config()
     assert isinstance(config, nv.SensorConfig) and config.get_sensors_at_iteration(0)[:2] == ["cam_f0", "cam_l0"]
     traj = agent.compute_trajectory(agent_input(log, config))

@@ -14,7 +14,7 @@ from united.closedloop.routes import build_route, synthetic_routes
 from united.closedloop.runner import DriveSettings, drive_routes, summary, write_results
 from united.data.synthetic.roads import GREEN, RED
 from united.data.synthetic.traffic import LABEL, SIZES
-from united.data.synthetic.world import EGO_REAR_TO_CENTRE, EGO_WHEELBASE, EgoControl
+from united.data.synthetic.world import EGO_WHEELBASE, EgoControl
 from united.metrics.bench2drive import bench2drive_scores, is_success, load_records, route_score
 
 SPECS = synthetic_routes(120, 0, "val", 2, 60.0)
@@ -108,8 +108,10 @@ def test_red_light_counts_once_when_the_tail_crosses_the_stop_line_and_never_on_
     assert events[0].key == "red_light"
     # driving against the lane over the same line is not running its light
     lights.last_light = None
-    back = [lights.update(EgoSample(red_t, start + d * fwd, float(np.arctan2(-fwd[1], -fwd[0])), 8.0,
-                                    np.zeros(7)), 2.588) for d in np.arange(10.0, -6.0, -0.5)]
+    back = [
+        lights.update(EgoSample(red_t, start + d * fwd, float(np.arctan2(-fwd[1], -fwd[0])), 8.0, np.zeros(7)), 2.588)
+        for d in np.arange(10.0, -6.0, -0.5)
+    ]
     assert not any(back)
 
 
@@ -152,8 +154,9 @@ def test_wrong_way_lane_counts_as_outside_the_route_lanes():
     assert monitor.outside.wrong == pytest.approx(10.0, abs=1.5)
     assert 0 < monitor.outside.percentage < 100
     message = monitor.record("RouteScenario_1_rep0", "s", 1.0, 0.0)["infractions"]["outside_route_lanes"][0]
-    assert route_score({"infractions": {"outside_route_lanes": [message]}, "scores": {"score_route": 100.0}}) == \
-        pytest.approx(100 - round(monitor.outside.percentage, 2))  # the reader parses the official message
+    assert route_score(
+        {"infractions": {"outside_route_lanes": [message]}, "scores": {"score_route": 100.0}}
+    ) == pytest.approx(100 - round(monitor.outside.percentage, 2))  # the reader parses the official message
 
 
 def test_timeout_of_a_creeping_ego_and_blocked_of_a_standing_one():
@@ -191,8 +194,13 @@ def test_controller_tracks_a_curve_within_a_bound():
         if k % 5 == 0:
             follower.set_plan(arc_plan(pose), pose)
         cmd = follower.command(pose, speed)
-        pose = np.array([pose[0] + speed * np.cos(pose[2]) * 0.1, pose[1] + speed * np.sin(pose[2]) * 0.1,
-                         pose[2] + speed / EGO_WHEELBASE * np.tan(cmd.steering) * 0.1])
+        pose = np.array(
+            [
+                pose[0] + speed * np.cos(pose[2]) * 0.1,
+                pose[1] + speed * np.sin(pose[2]) * 0.1,
+                pose[2] + speed / EGO_WHEELBASE * np.tan(cmd.steering) * 0.1,
+            ]
+        )
         speed = max(0.0, speed + cmd.acceleration * 0.1)
         err.append(np.hypot(pose[0], pose[1] - radius) - radius)
         speeds.append(speed)
@@ -219,7 +227,8 @@ def test_expert_near_ds_100_and_stationary_blocked_records_read_by_bench2drive(t
         assert route_score(r) == pytest.approx(r["scores"]["score_composed"])
         assert is_success(r) == (r["status"] == "Perfect")
     assert bench2drive_scores(records, n_routes=3)["DS"] == pytest.approx(
-        np.mean([r["scores"]["score_composed"] for r in records]))
+        np.mean([r["scores"]["score_composed"] for r in records])
+    )
 
 
 def test_route_starts_where_the_recorded_scene_starts():

@@ -66,7 +66,6 @@ def test_streaming_plans_carry_the_memory(flavour):
 
 
 def test_model_drives_a_route_to_its_end():
-    record = drive_route(SPEC, ModelDriver(tiny_planner("trajectory")),
-                         DriveSettings(image_size=HW, min_timeout=1.0))
+    record = drive_route(SPEC, ModelDriver(tiny_planner("trajectory")), DriveSettings(image_size=HW, min_timeout=1.0))
     assert record["status"] != "Started" and 0.0 <= record["scores"]["score_route"] <= 100.0
     assert record["meta"]["duration_game"] > 0

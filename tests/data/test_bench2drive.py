@@ -171,12 +171,15 @@ def _rewrite(folder, raw: int, anno: dict) -> None:
         json.dump(anno, f)
 
 
-@pytest.mark.parametrize("box,change,message", [
-    (1, {"base_type": "tank"}, r"box id 217 .*'tank'"),
-    (2, {"type_id": "/Game/Carla/Static/Static/SM_Bench.SM_Bench"}, r"box id 300 .*SM_Bench"),
-    (7, {"type_id": "static.prop.bench01"}, r"box id 400 .*'traffic_sign'.*bench01"),
-    (0, {"world2ego": None}, r"ego_vehicle box has no field 'world2ego'"),
-])
+@pytest.mark.parametrize(
+    "box,change,message",
+    [
+        (1, {"base_type": "tank"}, r"box id 217 .*'tank'"),
+        (2, {"type_id": "/Game/Carla/Static/Static/SM_Bench.SM_Bench"}, r"box id 300 .*SM_Bench"),
+        (7, {"type_id": "static.prop.bench01"}, r"box id 400 .*'traffic_sign'.*bench01"),
+        (0, {"world2ego": None}, r"ego_vehicle box has no field 'world2ego'"),
+    ],
+)
 def test_unknown_classes_and_missing_pose_are_named(tmp_path, box, change, message):
     folder = fx.write_clip(tmp_path, n_raw=20, images=False)
     a = fx.anno(10)
@@ -197,6 +200,7 @@ def test_missing_camera(tmp_path):
 
 def test_crossings_cut_by_the_bev_range_stay_closed_rings():
     from united.data.sources import crop_lines
+
     ring = np.array([[25.0, -2], [35, -2], [35, 2], [25, 2], [25, -2]])  # crosses x_max = 30
     line = np.array([[0.0, -20.0], [0.0, 20.0]])
     lines, labels = crop_lines([ring, line], [MAP_CLASSES.index("ped_crossing"), 0], np.eye(4), (-30, 30, -15, 15))
@@ -244,6 +248,7 @@ def test_equals_the_zoo_converter(source, index):
     yaw = wrap_angle(-(plan[:, 2] + np.pi))
     mount = np.stack([np.cos(yaw), -np.sin(yaw), np.sin(yaw), np.cos(yaw)], 1).reshape(-1, 2, 2) @ e[:2, 3]
     assert (f.ego_future.valid[:6] == valid).all()
-    np.testing.assert_allclose(f.ego_future.poses[:6][valid, :2], (_lidar_to_ego(e, plan[:, :2]) - mount)[valid],
-                               atol=1e-3)
+    np.testing.assert_allclose(
+        f.ego_future.poses[:6][valid, :2], (_lidar_to_ego(e, plan[:, :2]) - mount)[valid], atol=1e-3
+    )
     np.testing.assert_allclose(wrap_angle(f.ego_future.poses[:6, 2] - yaw)[valid], 0, atol=1e-3)

@@ -10,8 +10,8 @@ import pytest
 from tests.helpers.fake_source import AGENTS, CROSSING, DIVIDER, FakeSource, image_value
 from united.data.clips import ClipDataset
 from united.data.geometry import project_points
-from united.data.targets import map_targets
 from united.data.schema import MapData
+from united.data.targets import map_targets
 from united.data.transforms import denormalize_images, resize_images, resized_ego2img
 
 BEV = (-30.0, 30.0, -15.0, 15.0)
@@ -67,12 +67,12 @@ def test_resized_image_content_lands_where_the_rescaled_projection_says():
     source = FakeSource({"train": [("a", 14)]}, num_views=1, image_hw=(96, 192))
     cameras = source.load_frame("a", 5).cameras
     point = np.array([[12.0, -1.3, 2.1]])
-    (u, v), = project_points(point, cameras.ego2img)[0][0]
+    ((u, v),) = project_points(point, cameras.ego2img)[0][0]
     yy, xx = np.mgrid[0:96, 0:192]
     blob = np.rint(255 * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / 32.0)).astype(np.uint8)
     for hw in [(36, 72), (48, 96)]:
         small = resize_images(np.repeat(blob[None, ..., None], 3, -1), hw)[0, ..., 0].astype(np.float64)
-        ys, xs = np.mgrid[0:hw[0], 0:hw[1]]
+        ys, xs = np.mgrid[0 : hw[0], 0 : hw[1]]
         centroid = np.array([(small * xs).sum(), (small * ys).sum()]) / small.sum()
         expected = project_points(point, resized_ego2img(cameras, hw))[0][0, 0]
         np.testing.assert_allclose(centroid, expected, atol=0.02)  # plain K scaling is off by ~0.3 px here

@@ -15,9 +15,11 @@ from united.data.datamodule import ClipDataModule, seed_worker
 from united.data.sampling import SceneStreamSampler
 
 N_HIST, N_FUTURE = 3, 8  # a scene of n frames gives n - 11 samples
-SPLITS = {"train": [("t0", 14), ("t1", 16), ("t2", 13)],
-          "val": [("v0", 13), ("v1", 18), ("v2", 12), ("v3", 15), ("v4", 9)],
-          "test": [("x0", 14), ("x1", 12)]}
+SPLITS = {
+    "train": [("t0", 14), ("t1", 16), ("t2", 13)],
+    "val": [("v0", 13), ("v1", 18), ("v2", 12), ("v3", 15), ("v4", 9)],
+    "test": [("x0", 14), ("x1", 12)],
+}
 
 
 def make_dm(splits=SPLITS, **kwargs) -> ClipDataModule:
@@ -32,8 +34,10 @@ def attach_ranks(dm: ClipDataModule, world_size: int, rank: int) -> ClipDataModu
 
 def stream_samples(loader) -> list[list[tuple[str, int, bool]]]:
     """Per batch: (scene, frame index, scene_start) of each row."""
-    return [[(t.rsplit("-", 1)[0], int(t.rsplit("-", 1)[1]), bool(s)) for t, s in zip(b["token"], b["scene_start"])]
-            for b in loader]
+    return [
+        [(t.rsplit("-", 1)[0], int(t.rsplit("-", 1)[1]), bool(s)) for t, s in zip(b["token"], b["scene_start"])]
+        for b in loader
+    ]
 
 
 def test_batch_has_every_key_of_the_contract_with_its_shape_and_dtype():
@@ -42,13 +46,32 @@ def test_batch_has_every_key_of_the_contract_with_its_shape_and_dtype():
     batch = next(iter(dm.val_dataloader()))
     b, t, v, h, w, na, nm = 2, 4, 2, 12, 24, 6, 5
     expected = {
-        "img": (b, t, v, 3, h, w), "ego2img": (b, t, v, 4, 4), "ego2global": (b, t, 4, 4), "timestamp": (b, t),
-        "frame_valid": (b, t), "scene_start": (b,), "sample_index": (b,), "command": (b,), "ego_status": (b, 4),
-        "gt_boxes": (b, na, 7), "gt_velocity": (b, na, 2), "gt_labels": (b, na), "gt_track_ids": (b, na),
-        "gt_attributes": (b, na), "gt_agent_mask": (b, na), "gt_agent_future": (b, na, 12, 2), "gt_agent_future_mask": (b, na, 12),
-        "gt_map_points": (b, nm, 20, 2), "gt_map_labels": (b, nm), "gt_map_mask": (b, nm),
-        "gt_plan": (b, 8, 3), "gt_plan_mask": (b, 8), "gt_path": (b, 20, 2), "gt_path_mask": (b, 20),
-        "gt_speed": (b, 6), "gt_speed_mask": (b, 6),
+        "img": (b, t, v, 3, h, w),
+        "ego2img": (b, t, v, 4, 4),
+        "ego2global": (b, t, 4, 4),
+        "timestamp": (b, t),
+        "frame_valid": (b, t),
+        "scene_start": (b,),
+        "sample_index": (b,),
+        "command": (b,),
+        "ego_status": (b, 4),
+        "gt_boxes": (b, na, 7),
+        "gt_velocity": (b, na, 2),
+        "gt_labels": (b, na),
+        "gt_track_ids": (b, na),
+        "gt_attributes": (b, na),
+        "gt_agent_mask": (b, na),
+        "gt_agent_future": (b, na, 12, 2),
+        "gt_agent_future_mask": (b, na, 12),
+        "gt_map_points": (b, nm, 20, 2),
+        "gt_map_labels": (b, nm),
+        "gt_map_mask": (b, nm),
+        "gt_plan": (b, 8, 3),
+        "gt_plan_mask": (b, 8),
+        "gt_path": (b, 20, 2),
+        "gt_path_mask": (b, 20),
+        "gt_speed": (b, 6),
+        "gt_speed_mask": (b, 6),
     }
     assert set(expected) == set(BATCH_SPEC)
     for key, shape in expected.items():
@@ -147,8 +170,9 @@ def test_stream_sampler_schedules_the_next_scene_into_the_first_free_slot():
 def test_ddp_training_uses_a_seeded_distributed_sampler_over_disjoint_shards():
     shards = []
     for rank in range(2):
-        dm = attach_ranks(make_dm(batch_size=2, seed=5, splits={**SPLITS, "train": [("t0", 16), ("t1", 15)]}),
-                          world_size=2, rank=rank)
+        dm = attach_ranks(
+            make_dm(batch_size=2, seed=5, splits={**SPLITS, "train": [("t0", 16), ("t1", 15)]}), world_size=2, rank=rank
+        )
         dm.setup("fit")
         loader = dm.train_dataloader()
         assert loader.sampler.seed == 5 and loader.batch_size == 1
@@ -168,7 +192,7 @@ def test_splits_share_no_scene_and_a_leak_is_refused():
     dm = make_dm()
     dm.setup()
     scenes = [{s for s, _ in ds.scene_lengths} for ds in (dm.train_set, dm.val_set, dm.test_set)]
-    assert all(not a & b for i, a in enumerate(scenes) for b in scenes[i + 1:])
+    assert all(not a & b for i, a in enumerate(scenes) for b in scenes[i + 1 :])
     leaky = make_dm(splits={**SPLITS, "test": [("t1", 16)]})
     with pytest.raises(ValueError, match=r"\['t1'\] are in both the test and the train split"):
         leaky.setup()
@@ -200,8 +224,13 @@ class _RandomProbe(Dataset):
 
 def test_worker_init_seeds_numpy_and_the_dataset_generator_per_worker_reproducibly():
     def draws():
-        loader = DataLoader(_RandomProbe(), batch_size=1, num_workers=2, worker_init_fn=seed_worker,
-                            generator=torch.Generator().manual_seed(0))
+        loader = DataLoader(
+            _RandomProbe(),
+            batch_size=1,
+            num_workers=2,
+            worker_init_fn=seed_worker,
+            generator=torch.Generator().manual_seed(0),
+        )
         return torch.cat(list(loader))  # samples 0, 2 from worker 0; 1, 3 from worker 1
 
     first = draws()
@@ -233,8 +262,14 @@ def test_lightning_predict_keeps_the_stream_order():
             return batch["sample_index"]
 
     dm = make_dm(batch_size=2)
-    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
-                        enable_model_summary=False, enable_checkpointing=False)
+    trainer = L.Trainer(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        enable_checkpointing=False,
+    )
     predicted = trainer.predict(Recorder(), datamodule=dm)
     dm_ref = make_dm(batch_size=2)
     dm_ref.setup("predict")
@@ -243,8 +278,11 @@ def test_lightning_predict_keeps_the_stream_order():
 
 
 def test_image_size_must_be_a_multiple_of_the_backbone_stride():
-    with pytest.raises(ValueError, match=r"data\.image_hw=\[60, 100\] is not a multiple of data\.image_stride=32 "
-                                         r".*\[64, 96\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"data\.image_hw=\[60, 100\] is not a multiple of data\.image_stride=32 "
+        r".*\[64, 96\]",
+    ):
         make_dm(image_hw=(60, 100), image_stride=32)
     assert make_dm(image_hw=(64, 96), image_stride=32).hparams.image_hw == (64, 96)
 
@@ -258,8 +296,14 @@ def test_prepare_generates_the_world_on_first_use_and_reuses_it_unchanged(tmp_pa
     settings = {"scenes": 3, "frames": 4, "image_size": (16, 32)}
 
     def datamodule(**changed) -> ClipDataModule:
-        return ClipDataModule(partial(SyntheticSource, root), n_hist=1, n_future=1, image_hw=(16, 32),
-                              image_stride=16, prepare=partial(ensure_synthetic, root, **{**settings, **changed}))
+        return ClipDataModule(
+            partial(SyntheticSource, root),
+            n_hist=1,
+            n_future=1,
+            image_hw=(16, 32),
+            image_stride=16,
+            prepare=partial(ensure_synthetic, root, **{**settings, **changed}),
+        )
 
     datamodule().prepare_data()
     stamps = {p: p.stat().st_mtime_ns for p in root.rglob("*")}

@@ -3,9 +3,19 @@ from pathlib import Path
 
 import numpy as np
 
-from united.data.geometry import (box_corners, box_polygon_xy, planar_pose, pose_matrix, project_points,
-                                  quaternion_yaw, relative_pose, resample_polyline, transform_boxes,
-                                  transform_points, wrap_angle)
+from united.data.geometry import (
+    box_corners,
+    box_polygon_xy,
+    planar_pose,
+    pose_matrix,
+    project_points,
+    quaternion_yaw,
+    relative_pose,
+    resample_polyline,
+    transform_boxes,
+    transform_points,
+    wrap_angle,
+)
 
 
 def test_transform_round_trip_and_relative_pose():

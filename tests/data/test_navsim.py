@@ -22,7 +22,6 @@ from united.data.nuplan_map import LAYERS, GeoPackage, NuplanMap, parse_gpkg_geo
 from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Command
 from united.data.sources import DataError, load_pickle, stable_track_id
 
-
 GOLDEN = json.loads((Path(__file__).parents[1] / "fixtures/golden/navsim/golden.json").read_text())
 TOL = 1e-3
 
@@ -46,7 +45,7 @@ def official_tokens(frames):
     """NAVSIM filter_scenes, written independently: windows of 14 at interval 1, route at frame 3."""
     out = []
     for s in range(0, len(frames), 1):
-        window = frames[s:s + 14]
+        window = frames[s : s + 14]
         if len(window) == 14 and window[3]["roadblock_ids"]:
             out.append(window[3]["token"])
     return out
@@ -97,7 +96,6 @@ def test_cameras_extrinsics_intrinsics_and_order(source, scenes):
     assert lean.cameras.images is None and lean.cameras.image_size == fx.IMAGE_HW
 
 
-
 def test_images_served_at_the_model_size_keep_the_projection(data, source, scenes):
     """image_hw on the source (DCT-scaled decoding, intrinsics rescaled) gives the clip the ClipDataset makes by
     resizing the stored images: same ego2img, same pixels (the fixture's images are flat grey levels)."""
@@ -115,8 +113,13 @@ def test_images_served_at_the_model_size_keep_the_projection(data, source, scene
 @pytest.mark.parametrize("cache, decoded", [(32, "each frame once"), (0, "every frame of every clip")])
 def test_overlapping_clips_decode_each_frame_once(data, monkeypatch, cache, decoded):
     """Consecutive NAVSIM windows share 3 of their 4 input frames; with the image cache each is decoded once."""
-    src = NavsimSource(str(data["root"]), split_logs={"train": "mini"}, maps_root=str(data["maps"]), image_hw=(32, 64),
-                       image_cache=cache)
+    src = NavsimSource(
+        str(data["root"]),
+        split_logs={"train": "mini"},
+        maps_root=str(data["maps"]),
+        image_hw=(32, 64),
+        image_cache=cache,
+    )
     clips = ClipDataset(src, "train", n_hist=3, n_future=8, image_hw=(32, 64))
     calls, decode = [], cv2.imdecode
     monkeypatch.setattr(cv2, "imdecode", lambda buf, flag: calls.append(flag) or decode(buf, flag))
@@ -175,8 +178,9 @@ def test_map_centerlines_route_and_speed_limits_equal_the_devkit(source, scenes,
     route = np.asarray(golden["route"])
     route = route[np.r_[True, np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1) > 1e-6]]  # shared joints once
     np.testing.assert_allclose(m.route, route, atol=TOL)
-    assert {str(b): sorted(str(i) for i, r in zip(ids, m.centerline_roadblock_ids) if r == b)
-            for b in m.route_roadblock_ids} == GOLDEN["route_lanes"]
+    assert {
+        str(b): sorted(str(i) for i, r in zip(ids, m.centerline_roadblock_ids) if r == b) for b in m.route_roadblock_ids
+    } == GOLDEN["route_lanes"]
     assert m.route_roadblock_ids.tolist() == [10, 20, 11]
     assert sorted(m.route_lane_ids.tolist()) == sorted(int(i) for i in GOLDEN["speed_limits"])
     for lane_id, limit in GOLDEN["speed_limits"].items():
@@ -200,8 +204,13 @@ def test_layers_are_reprojected_to_the_meta_crs(data):
 
 
 def test_devkit_layer_names_are_read(data):
-    assert set(LAYERS.values()) >= {"lane_groups_polygons", "lane_group_connectors", "lanes_polygons",
-                                    "gen_lane_connectors_scaled_width_polygons", "baseline_paths"}
+    assert set(LAYERS.values()) >= {
+        "lane_groups_polygons",
+        "lane_group_connectors",
+        "lanes_polygons",
+        "gen_lane_connectors_scaled_width_polygons",
+        "baseline_paths",
+    }
     nuplan = NuplanMap(next(data["maps"].rglob("map.gpkg")))
     assert sorted(nuplan.block_ids) == [10, 11, 20]
     assert nuplan.lanes_of[10] == [1, 2] and nuplan.successors[1] == [100]
@@ -252,7 +261,9 @@ def test_map_from_geopackage(source, scenes):
 
 def test_without_maps_the_map_task_is_disabled(data, caplog, monkeypatch):
     monkeypatch.delenv("NUPLAN_MAPS_ROOT", raising=False)
-    monkeypatch.setattr("united.data.sources._WARNED", set())  # the warning is once per process: earlier tests may own it
+    monkeypatch.setattr(
+        "united.data.sources._WARNED", set()
+    )  # the warning is once per process: earlier tests may own it
     src = NavsimSource(str(data["root"]), split_logs={"train": "mini"})
     with caplog.at_level(logging.WARNING):
         f = src.load_frame(src.scenes("train")[0], 3, with_images=False)
@@ -295,6 +306,7 @@ def test_missing_camera_and_key_raise_or_are_counted(data, tmp_path):
     def edit(fr):
         fr[2]["cams"]["CAM_L1"]["data_path"] = "nowhere.jpg"
         del fr[18]["ego_dynamic_state"]
+
     root = rewrite(data, tmp_path, edit)
     with pytest.raises(DataError, match=r"frame 2.*cams\.CAM_L1\.data_path"):
         NavsimSource(str(root), split_logs={"train": "mini"}).scenes("train")
@@ -312,7 +324,9 @@ def test_truncated_and_malicious_pickles_are_refused(tmp_path):
     class Evil:
         def __reduce__(self):
             import os
+
             return os.system, ("echo pwned",)
+
     (tmp_path / "evil.pkl").write_bytes(pickle.dumps([Evil()]))
     with pytest.raises(DataError, match="not allowed"):
         load_pickle(tmp_path / "evil.pkl")

@@ -52,6 +52,7 @@ def test_boxes_sizes_yaw_velocity_and_futures(source):
     assert [ATTRIBUTES[i] for i in f.agents.attributes] == [fx.ATTRIBUTE_OF["inst_car"], fx.ATTRIBUTE_OF["inst_ped"]]
     assert f.agents.select(np.array([1])).attributes.tolist() == [ATTRIBUTES.index("pedestrian.moving")]
     from united.data.targets import agent_targets
+
     padded, _ = agent_targets(f.agents, (-50, 50, -50, 50), 4)  # the batch's gt_attributes, -1 padded
     assert padded["gt_attributes"].tolist() == [*f.agents.attributes.tolist(), -1, -1]
     car = f.agents.boxes[0]
@@ -112,20 +113,32 @@ def test_without_map_expansion_map_is_disabled(tmp_path, caplog):
 def test_detection_export_passes_the_official_eval(source, data, tmp_path):
     from nuscenes.eval.detection.config import config_factory
     from nuscenes.eval.detection.evaluate import DetectionEval
+
     preds, poses = {}, {}
     for i in range(source.num_frames("scene-0002")):  # ground truth as predictions
         f = source.load_frame("scene-0002", i, with_images=False)
         poses[f.token] = f.ego.ego2global
-        preds[f.token] = {"boxes": f.agents.boxes, "velocities": f.agents.velocities, "labels": f.agents.labels,
-                          "scores": np.ones(len(f.agents)), "track_ids": f.agents.track_ids}
+        preds[f.token] = {
+            "boxes": f.agents.boxes,
+            "velocities": f.agents.velocities,
+            "labels": f.agents.labels,
+            "scores": np.ones(len(f.agents)),
+            "track_ids": f.agents.track_ids,
+        }
     write_nuscenes_results(tmp_path / "det.json", preds, poses)
     rec = json.loads((tmp_path / "det.json").read_text())["results"][f.token][0]
     ann = source.nusc.get("sample_annotation", source.nusc.get("sample", f.token)["anns"][0])
     np.testing.assert_allclose(rec["translation"], ann["translation"], atol=1e-4)
     np.testing.assert_allclose(rec["size"], ann["size"], atol=1e-5)
     assert abs(abs(np.dot(rec["rotation"], ann["rotation"])) - 1) < 1e-6
-    summary = DetectionEval(source.nusc, config_factory("detection_cvpr_2019"), str(tmp_path / "det.json"),
-                            "tiny_val", str(tmp_path / "out"), verbose=False).main(plot_examples=0, render_curves=False)
+    summary = DetectionEval(
+        source.nusc,
+        config_factory("detection_cvpr_2019"),
+        str(tmp_path / "det.json"),
+        "tiny_val",
+        str(tmp_path / "out"),
+        verbose=False,
+    ).main(plot_examples=0, render_curves=False)
     assert summary["mean_ap"] == pytest.approx(0.1)  # car AP 1, the nine absent classes 0
     assert rec["attribute_name"] == "vehicle.parked"  # the submission rule for a car standing still
     assert summary["label_tp_errors"]["car"]["attr_err"] == 0.0  # ... which the GT's attribute confirms

@@ -74,7 +74,13 @@ def test_memory_bank_rows_follow_the_streams_through_a_shrink():
             else:
                 assert out.valid[b, 0] and out.slot_queries()[b, 0, 0, 0] == prev[b] == i - 1
                 checked += 1
-        bank.push({"agent": ids[:, None, None].expand(B, 1, dim)}, {"agent": torch.zeros(B, 1, 11)},
-                  {"agent": torch.ones(B, 1)}, torch.full((B,), 8.0), now, poses)
+        bank.push(
+            {"agent": ids[:, None, None].expand(B, 1, dim)},
+            {"agent": torch.zeros(B, 1, 11)},
+            {"agent": torch.ones(B, 1)},
+            torch.full((B,), 8.0),
+            now,
+            poses,
+        )
         prev = dict(enumerate(batch))
     assert checked == sum(lengths) - len(lengths)  # every non-first frame saw its predecessor

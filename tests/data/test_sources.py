@@ -32,9 +32,19 @@ def count_decodes(monkeypatch) -> list[int]:
     return flags
 
 
-@pytest.mark.parametrize("src, dst, r", [(STORED, TARGET, 2), ((900, 1600), TARGET, 2), (STORED, (128, 256), 4),
-                                         (STORED, (128, 224), 8), ((900, 1600), (64, 128), 4), (STORED, STORED, 1),
-                                         ((1081, 1920), TARGET, 1), ((700, 1200), TARGET, 1)])
+@pytest.mark.parametrize(
+    "src, dst, r",
+    [
+        (STORED, TARGET, 2),
+        ((900, 1600), TARGET, 2),
+        (STORED, (128, 256), 4),
+        (STORED, (128, 224), 8),
+        ((900, 1600), (64, 128), 4),
+        (STORED, STORED, 1),
+        ((1081, 1920), TARGET, 1),
+        ((700, 1200), TARGET, 1),
+    ],
+)
 def test_decode_scale_is_the_largest_exact_reduction_not_below_the_target(src, dst, r):
     assert decode_scale(src, dst) == r
 
@@ -54,7 +64,7 @@ def blob_centroid(img: np.ndarray) -> np.ndarray:
     """(u, v) intensity centroid of a bright blob on black, pixel centres at integers."""
     w = img[..., 1].astype(np.float64)
     w = np.where(w > 8, w, 0.0)
-    v, u = np.mgrid[:w.shape[0], :w.shape[1]]
+    v, u = np.mgrid[: w.shape[0], : w.shape[1]]
     return np.array([(u * w).sum(), (v * w).sum()]) / w.sum()
 
 
@@ -63,8 +73,8 @@ def test_a_projected_point_lands_on_the_same_pixel_either_way(tmp_path, dst):
     k = np.array([[1545.0, 0.0, 960.0], [0.0, 1545.0, 560.0], [0.0, 0.0, 1.0]])
     point = np.array([3.1, -1.7, 10.0])  # camera frame
     u, v = (k @ point)[:2] / point[2]  # (1438.95, 297.35): off the pixel grid
-    yy, xx = np.mgrid[:STORED[0], :STORED[1]]
-    blob = 250 * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 12.0 ** 2))
+    yy, xx = np.mgrid[: STORED[0], : STORED[1]]
+    blob = 250 * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 12.0**2))
     path = write_jpeg(tmp_path / "blob.jpg", np.repeat(blob[..., None], 3, -1).astype(np.uint8))
 
     reader = ImageReader(dst)
@@ -115,8 +125,11 @@ def test_cache_zero_keeps_nothing(tmp_path):
 
 def test_bad_images_name_the_file_and_the_field(tmp_path):
     path = write_jpeg(tmp_path / "a.jpg", smooth_texture((64, 128)))
-    with pytest.raises(DataError, match=r"a\.jpg: the image of field 'cams\.CAM_L0\.data_path' is 64x128, the "
-                                        r"dataset gives 90x160"):
+    with pytest.raises(
+        DataError,
+        match=r"a\.jpg: the image of field 'cams\.CAM_L0\.data_path' is 64x128, the "
+        r"dataset gives 90x160",
+    ):
         ImageReader((32, 64)).read((path,), ("cams.CAM_L0.data_path",), (90, 160))
     (tmp_path / "bad.jpg").write_bytes(b"\xff\xd8\xff\xe0 not a jpeg")
     (tmp_path / "empty.jpg").write_bytes(b"")
@@ -133,8 +146,15 @@ def test_png_is_decoded_in_full_and_resized(tmp_path):
     assert np.abs(out.astype(np.int16) - resize_images(img[None], (32, 64))[0]).max() <= 2
 
 
-@pytest.mark.parametrize("kwargs, match", [({"device": "gpu"}, "decode_device"), ({"cache": -1}, "image_cache"),
-                                           ({"image_hw": (0, 64)}, "image_hw"), ({"image_hw": (64,)}, "image_hw")])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"device": "gpu"}, "decode_device"),
+        ({"cache": -1}, "image_cache"),
+        ({"image_hw": (0, 64)}, "image_hw"),
+        ({"image_hw": (64,)}, "image_hw"),
+    ],
+)
 def test_bad_options_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
         ImageReader(**{"image_hw": (32, 64), **kwargs})
@@ -142,6 +162,7 @@ def test_bad_options_are_named(kwargs, match):
 
 def test_cuda_decoding_is_an_option_checked_at_construction():
     from torchvision.io import ImageReadMode, decode_jpeg  # noqa: F401  (what the CUDA path calls)
+
     if torch.cuda.is_available():
         assert ImageReader((32, 64), device="cuda").device == "cuda"
     else:

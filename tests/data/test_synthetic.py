@@ -44,8 +44,13 @@ def _files(root: Path) -> dict[str, bytes]:
 def test_front_camera_projection_of_point_and_box_keypoint():
     cams = rig_cameras("navsim8", (96, 192))
     cam_pos = cams.cam2ego[0, :3, 3]
-    ahead = np.array([[cam_pos[0] + 10.0, cam_pos[1], cam_pos[2]], [cam_pos[0] + 10.0, cam_pos[1] + 1.0, cam_pos[2]],
-                      [cam_pos[0] - 3.0, 0.0, cam_pos[2]]])
+    ahead = np.array(
+        [
+            [cam_pos[0] + 10.0, cam_pos[1], cam_pos[2]],
+            [cam_pos[0] + 10.0, cam_pos[1] + 1.0, cam_pos[2]],
+            [cam_pos[0] - 3.0, 0.0, cam_pos[2]],
+        ]
+    )
     uv, valid = project_points(ahead, cams.ego2img)
     f = cams.intrinsics[0, 0, 0]
     np.testing.assert_allclose(uv[0, 0], [96.0, 48.0], atol=1e-3)  # principal point
@@ -89,11 +94,15 @@ def test_agent_and_ego_futures_match_later_frames(scene):
                 later = frames[i + k + 1]
                 hit = np.flatnonzero(later.agents.track_ids == tid)
                 if len(hit):
-                    moved = transform_points(later.agents.boxes[hit, :2], relative_pose(later.ego.ego2global, f.ego.ego2global))
+                    moved = transform_points(
+                        later.agents.boxes[hit, :2], relative_pose(later.ego.ego2global, f.ego.ego2global)
+                    )
                     np.testing.assert_allclose(f.agents.future[a, k], moved[0], atol=1e-3)
                     checked += 1
         for k in np.flatnonzero(f.ego_future.valid):
-            origin = transform_points(np.zeros((1, 2)), relative_pose(frames[i + k + 1].ego.ego2global, f.ego.ego2global))
+            origin = transform_points(
+                np.zeros((1, 2)), relative_pose(frames[i + k + 1].ego.ego2global, f.ego.ego2global)
+            )
             np.testing.assert_allclose(f.ego_future.poses[k, :2], origin[0], atol=1e-3)
     assert checked > 50
     assert not frames[-1].ego_future.valid.any() and frames[0].ego_future.valid.all()
@@ -107,8 +116,9 @@ def test_everything_is_cropped_to_its_range(scene):
         assert (pts[:, 0] >= r.map[0] - 1e-3).all() and (pts[:, 0] <= r.map[1] + 1e-3).all()
         assert (np.abs(pts[:, 1]) <= r.map[3] + 1e-3).all()
         assert (np.abs(f.agents.boxes[:, :2]) <= r.agents[1]).all()
-        polys = np.concatenate([p for v in f.map.polygons.values() for p in v] + [f.map.route[:, :2]]
-                               + f.map.centerlines)
+        polys = np.concatenate(
+            [p for v in f.map.polygons.values() for p in v] + [f.map.route[:, :2]] + f.map.centerlines
+        )
         assert (np.abs(polys) <= r.planning[1] + 1e-3).all()
     assert sum(len(f.map.polygons["drivable_area"]) for f in frames) > 0
 
@@ -144,8 +154,18 @@ def test_external_ego_commands():
 def _render(boxes: np.ndarray, labels: np.ndarray) -> np.ndarray:
     world = World(2)
     cams = rig_cameras("nuscenes6", (48, 96))
-    snap = Snapshot(0.0, np.array([1e4, 1e4, 0.0]), np.zeros(2), np.zeros(2), 0.0, np.arange(len(boxes)),
-                    labels, boxes, np.zeros((len(boxes), 2)), np.zeros(0, np.int64))
+    snap = Snapshot(
+        0.0,
+        np.array([1e4, 1e4, 0.0]),
+        np.zeros(2),
+        np.zeros(2),
+        0.0,
+        np.arange(len(boxes)),
+        labels,
+        boxes,
+        np.zeros((len(boxes), 2)),
+        np.zeros(0, np.int64),
+    )
     return SceneRenderer(world.network, cams).render(snap)  # far from every road: plain sky and ground
 
 
@@ -213,9 +233,13 @@ def _comfort_stats(poses: np.ndarray, dt: float = 0.1) -> dict[str, float]:
     v = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1) / dt
     accel = np.diff(v) / dt
     yaw_rate = np.diff(np.unwrap(poses[:, 2])) / dt
-    return {"decel": float(-accel.min()), "jerk": float(np.abs(np.diff(accel) / dt).max()),
-            "lat": float(np.abs(v * yaw_rate).max()), "yaw_rate": float(np.abs(yaw_rate).max()),
-            "yaw_accel": float(np.abs(np.diff(yaw_rate) / dt).max())}
+    return {
+        "decel": float(-accel.min()),
+        "jerk": float(np.abs(np.diff(accel) / dt).max()),
+        "lat": float(np.abs(v * yaw_rate).max()),
+        "yaw_rate": float(np.abs(yaw_rate).max()),
+        "yaw_accel": float(np.abs(np.diff(yaw_rate) / dt).max()),
+    }
 
 
 def test_expert_is_comfortable_at_10hz():
@@ -316,10 +340,20 @@ def test_stored_frames_carry_roadblocks_speed_limits_route_roadblocks_and_polygo
     gt = SceneGroundTruth(world, simulate(world, 4), scene, Ranges())
     lanes = world.network.lanes
     for i in range(src.num_frames(scene)):
-        stored, made = src.load_frame(scene, i, with_images=False).map, gt.frame(i, rig_cameras("nuscenes6", (16, 32))).map
-        assert len(stored.centerline_roadblock_ids) == len(stored.centerline_speed_limits) == len(stored.centerlines) > 0
-        for key in ("centerline_ids", "centerline_roadblock_ids", "centerline_speed_limits", "route_roadblock_ids",
-                    "route_lane_ids"):
+        stored, made = (
+            src.load_frame(scene, i, with_images=False).map,
+            gt.frame(i, rig_cameras("nuscenes6", (16, 32))).map,
+        )
+        assert (
+            len(stored.centerline_roadblock_ids) == len(stored.centerline_speed_limits) == len(stored.centerlines) > 0
+        )
+        for key in (
+            "centerline_ids",
+            "centerline_roadblock_ids",
+            "centerline_speed_limits",
+            "route_roadblock_ids",
+            "route_lane_ids",
+        ):
             np.testing.assert_array_equal(getattr(stored, key), getattr(made, key))
         assert stored.polygon_ids.keys() == made.polygon_ids.keys() == {"lane", "lane_connector", "red_light"}
         line_of = dict(zip(stored.centerline_ids.tolist(), stored.centerlines))
@@ -329,10 +363,13 @@ def test_stored_frames_carry_roadblocks_speed_limits_route_roadblocks_and_polygo
             for k in set(ids.tolist()):  # the parts of its surface hold its centerline
                 surface = unary_union([Polygon(q) for q, j in zip(stored.polygons[layer], ids) if j == k])
                 assert surface.buffer(1e-3).contains(LineString(line_of[k]).interpolate(0.5, normalized=True))
-        assert stored.route_roadblock_ids.tolist() == list(dict.fromkeys(lanes[i].roadblock for i in world.network.route))
+        assert stored.route_roadblock_ids.tolist() == list(
+            dict.fromkeys(lanes[i].roadblock for i in world.network.route)
+        )
         on_route = set(stored.route_roadblock_ids.tolist())
-        assert set(stored.route_lane_ids.tolist()) == {i for i in stored.centerline_ids.tolist()
-                                                       if lanes[i].roadblock in on_route}
+        assert set(stored.route_lane_ids.tolist()) == {
+            i for i in stored.centerline_ids.tolist() if lanes[i].roadblock in on_route
+        }
 
 
 def _clip_on_a_multilane_road(seed: int) -> tuple[World, Clip, int]:

@@ -15,8 +15,13 @@ from tests.conftest import CONF, compose_cfg
 from united.eval import evaluate
 from united.runtime import resolved_config
 from united.train import train
-from united.utils.checkpoint import (CheckpointError, CheckpointMismatchError, UnsafeCheckpointError, read_checkpoint,
-                                     stored_config)
+from united.utils.checkpoint import (
+    CheckpointError,
+    CheckpointMismatchError,
+    UnsafeCheckpointError,
+    read_checkpoint,
+    stored_config,
+)
 
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
 
@@ -75,8 +80,11 @@ def test_a_pickle_reduce_payload_is_refused_without_torch_advice(genuine, tmp_pa
     victim = tmp_path / "created_by_pickle.txt"
     path = tmp_path / "reduce.ckpt"
     torch.save({**genuine, "payload": Reduce(victim)}, path)
-    for load in (united.load_checkpoint, lambda p: evaluate(make_cfg("eval", [f"ckpt_path={p}"], out="eval")),
-                 lambda p: train(make_cfg("train", [f"ckpt_path={p}"], out="resume"))):
+    for load in (
+        united.load_checkpoint,
+        lambda p: evaluate(make_cfg("eval", [f"ckpt_path={p}"], out="eval")),
+        lambda p: train(make_cfg("train", [f"ckpt_path={p}"], out="resume")),
+    ):
         with pytest.raises(UnsafeCheckpointError, match=rf"{path} refused: it holds the Python object io.open") as err:
             load(path)
         assert err.value.__cause__ is None and err.value.__suppress_context__  # torch's text is not chained
@@ -108,9 +116,13 @@ def test_a_corrupted_checkpoint_is_refused_naming_the_path(genuine, tmp_path, da
     path = tmp_path / f"{damage}.ckpt"
     torch.save(genuine, tmp_path / "whole.ckpt")
     whole = (tmp_path / "whole.ckpt").read_bytes()
-    {"empty": lambda: path.write_bytes(b""), "truncated": lambda: path.write_bytes(whole[: len(whole) // 2]),
-     "random": lambda: path.write_bytes(os.urandom(4096)), "not_a_dict": lambda: torch.save([1, 2, 3], path),
-     "directory": path.mkdir}[damage]()
+    {
+        "empty": lambda: path.write_bytes(b""),
+        "truncated": lambda: path.write_bytes(whole[: len(whole) // 2]),
+        "random": lambda: path.write_bytes(os.urandom(4096)),
+        "not_a_dict": lambda: torch.save([1, 2, 3], path),
+        "directory": path.mkdir,
+    }[damage]()
     error = FileNotFoundError if damage == "directory" else CheckpointError
     with pytest.raises(error, match=str(path)) as err:
         read_checkpoint(path)

@@ -28,15 +28,27 @@ PAPER_ROWS = {
 }
 PAPER_TAU = {"agent": 0.30, "map": 0.45, "plan": 0.30}  # appendix "Inference Details"
 EXPERIMENTS = {  # name -> (system, net preset, cameras, history frames)
-    "navsim_v1": ("NavsimSystem", "paper", 8, 3), "navsim_v2": ("NavsimSystem", "paper", 8, 3),
-    "bench2drive": ("Bench2DriveSystem", "paper", 6, 3), "nuscenes": ("NuScenesSystem", "paper", 6, 3),
+    "navsim_v1": ("NavsimSystem", "paper", 8, 3),
+    "navsim_v2": ("NavsimSystem", "paper", 8, 3),
+    "bench2drive": ("Bench2DriveSystem", "paper", 6, 3),
+    "nuscenes": ("NuScenesSystem", "paper", 6, 3),
     "synthetic": ("NavsimSystem", "paper", 8, 3),
 }
 
 
 def test_every_paper_table_id_has_a_paradigm_preset():
-    assert set(PARADIGMS) == {"unitd", "t4_id0", "t4_id1", "t4_id2", "t4_id3", "t5_id0", "t5_id1", "t5_id2",
-                              "t5_id3", "t6_id0"}
+    assert set(PARADIGMS) == {
+        "unitd",
+        "t4_id0",
+        "t4_id1",
+        "t4_id2",
+        "t4_id3",
+        "t5_id0",
+        "t5_id1",
+        "t5_id2",
+        "t5_id3",
+        "t6_id0",
+    }
 
 
 @pytest.mark.parametrize("name", PARADIGMS)
@@ -68,7 +80,8 @@ def test_paradigm_presets_build_the_paper_rows(name, anchor_files, tmp_path):
     assert tasks == ([["agent", "map"], ["plan"]] if layout == "separate" else [["agent", "map", "plan"]])
     assert {len(d.blocks) for d in net.decoders} == {2}  # every decoder as deep as the cpu preset's unified one
     assert [net.diffused(t) for t in ("agent", "map", "plan")] == [perception == "diffusion"] * 2 + [
-        planning == "diffusion"]
+        planning == "diffusion"
+    ]
     assert net.memory_mode == memory and (net.ttm is not None) == (memory == "ttm")
     assert all((b.cross_attn is not None) == (memory != "off") for d in net.decoders for b in d.blocks)
     assert net.ars.thresholds == pytest.approx(PAPER_TAU if ars else dict.fromkeys(PAPER_TAU, 0.0))
@@ -78,10 +91,12 @@ def test_paradigm_presets_build_the_paper_rows(name, anchor_files, tmp_path):
 
 def test_identical_paper_rows_are_one_model(tmp_path):
     """Table 4 ID 2 and Table 5 ID 1 report the same numbers: their presets differ in nothing but the name."""
+
     def setup(name):
         cfg = OmegaConf.to_container(compose_cfg("train", [f"paradigm={name}"], tmp_path), resolve=False)
         del cfg["paradigm"]["name"], cfg["hydra"]
         return cfg
+
     assert setup("t4_id2") == setup("t5_id1")
 
 
@@ -103,8 +118,9 @@ def test_unknown_experiment_lists_the_choices(tmp_path):
 
 
 def test_sweep_keys_reach_the_network(tiny_world, make_cfg):
-    cfg = make_cfg("train", ["ars.planning=0.2", "diffusion.inference_steps=5", "memory=raw",
-                             "model.net.refine_from=sample"])
+    cfg = make_cfg(
+        "train", ["ars.planning=0.2", "diffusion.inference_steps=5", "memory=raw", "model.net.refine_from=sample"]
+    )
     net = hydra.utils.instantiate(cfg.model.net)
     assert net.ars.thresholds["plan"] == pytest.approx(0.2) and net.ars.thresholds["agent"] == pytest.approx(0.3)
     assert net.diffusion.timesteps == [16, 12, 8, 4, 0] and net.memory_mode == "raw" and net.refine_from == "sample"

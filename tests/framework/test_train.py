@@ -68,8 +68,10 @@ def test_eval_checkpoint_and_baseline_agent(trained_run, make_cfg, monkeypatch):
     with open(Path(eval_cfg.paths.output_dir) / "submission.pkl", "rb") as fh:
         (plans,) = pickle.load(fh)["predictions"]
     assert len(plans) > 0 and all(p.poses.shape == (8, 3) for p in plans.values())
-    scores = {name: evaluate(make_cfg("eval", [f"agent={name}"], out=name))["val/pdms"]
-              for name in ("expert", "constant_velocity", "stationary")}
+    scores = {
+        name: evaluate(make_cfg("eval", [f"agent={name}"], out=name))["val/pdms"]
+        for name in ("expert", "constant_velocity", "stationary")
+    }
     # which baseline wins depends on the tiny world's one val scene; the ordering over many scenes is
     # benchmarks/bench_synthetic.py's; here: three distinct planners were scored
     assert all(0.0 <= v <= 1.0 for v in scores.values()) and len(set(scores.values())) == 3, scores
@@ -78,8 +80,13 @@ def test_eval_checkpoint_and_baseline_agent(trained_run, make_cfg, monkeypatch):
 
 
 # ------------------------------------------------------------------ crash-safe, deterministic training
-QUICK = ["test=false", "baselines=[]", "trainer.limit_val_batches=0", "callbacks.model_checkpoint.monitor=null",
-         "trainer.max_epochs=3"]  # 3 epochs of 2 steps
+QUICK = [
+    "test=false",
+    "baselines=[]",
+    "trainer.limit_val_batches=0",
+    "callbacks.model_checkpoint.monitor=null",
+    "trainer.max_epochs=3",
+]  # 3 epochs of 2 steps
 
 
 def _weights(run_dir) -> dict:
@@ -118,11 +125,20 @@ def test_last_ckpt_holds_the_final_step_when_the_metric_stops_improving(make_cfg
 def _interrupted(tiny_world, tmp_path, sig: str, step: int) -> tuple[subprocess.CompletedProcess, Path]:
     """``python -m united.train`` on QUICK, sent ``sig`` as training step ``step`` starts."""
     run = tmp_path / "interrupted"
-    overrides = tiny_overrides(tiny_world, tmp_path) + QUICK + [
-        "+callbacks.signal._target_=tests.helpers.callbacks.SignalAtStep", f"+callbacks.signal.step={step}",
-        f"+callbacks.signal.sig={sig}", "trainer.enable_progress_bar=false", f"hydra.run.dir={run}"]
-    proc = subprocess.run([sys.executable, "-m", "united.train", *overrides], cwd=ROOT, capture_output=True,
-                          text=True, timeout=600)
+    overrides = (
+        tiny_overrides(tiny_world, tmp_path)
+        + QUICK
+        + [
+            "+callbacks.signal._target_=tests.helpers.callbacks.SignalAtStep",
+            f"+callbacks.signal.step={step}",
+            f"+callbacks.signal.sig={sig}",
+            "trainer.enable_progress_bar=false",
+            f"hydra.run.dir={run}",
+        ]
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "united.train", *overrides], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
     return proc, run / "checkpoints" / "last.ckpt"
 
 
@@ -197,18 +213,32 @@ def test_nan_loss_stops_with_step_and_term(make_cfg, monkeypatch):
 def _real(tmp_path: Path, name: str) -> list[str]:
     if name == "navsim":
         data = navsim_fixture.write_navsim(tmp_path / "navsim", split="mini")
-        return [f"data.source.root={data['root']}", f"data.source.maps_root={data['maps']}",
-                "data.source.split_logs={train: mini}", "data.splits={train: train, val: train, test: train}",
-                "model.net.num_views=8"]
+        return [
+            f"data.source.root={data['root']}",
+            f"data.source.maps_root={data['maps']}",
+            "data.source.split_logs={train: mini}",
+            "data.splits={train: train, val: train, test: train}",
+            "model.net.num_views=8",
+        ]
     if name == "nuscenes":
         nuscenes_fixture.write_nuscenes(tmp_path / "nusc")
-        return [f"data.source.root={tmp_path / 'nusc'}", f"data.source.version={nuscenes_fixture.VERSION}",
-                "data.splits={train: tiny_train, val: tiny_val, test: tiny_val}", "data.n_hist=1", "data.n_future=1"]
+        return [
+            f"data.source.root={tmp_path / 'nusc'}",
+            f"data.source.version={nuscenes_fixture.VERSION}",
+            "data.splits={train: tiny_train, val: tiny_val, test: tiny_val}",
+            "data.n_hist=1",
+            "data.n_future=1",
+        ]
     b2d_fixture.write_clip(tmp_path / "b2d")
     split = tmp_path / "b2d" / "splits.json"
     split.write_text(json.dumps({"train": [f"v1/{b2d_fixture.CLIP}"], "val": [f"v1/{b2d_fixture.CLIP}"]}))
-    return [f"data.source.root={tmp_path / 'b2d'}", f"data.source.split_file={split}",
-            "data.splits={train: train, val: train, test: train}", "data.n_hist=1", "data.n_future=4"]
+    return [
+        f"data.source.root={tmp_path / 'b2d'}",
+        f"data.source.split_file={split}",
+        "data.splits={train: train, val: train, test: train}",
+        "data.n_hist=1",
+        "data.n_future=4",
+    ]
 
 
 def real_cfg(world, tmp_path: Path, extra: list[str]):
@@ -217,13 +247,29 @@ def real_cfg(world, tmp_path: Path, extra: list[str]):
     return compose_cfg("train", base + extra, tmp_path / "run")
 
 
-@pytest.mark.parametrize("experiment,dataset", [("synthetic", None), ("navsim_v1", "navsim"), ("navsim_v2", "navsim"),
-                                                ("bench2drive", "b2d"), ("nuscenes", "nuscenes")])
+@pytest.mark.parametrize(
+    "experiment,dataset",
+    [
+        ("synthetic", None),
+        ("navsim_v1", "navsim"),
+        ("navsim_v2", "navsim"),
+        ("bench2drive", "b2d"),
+        ("nuscenes", "nuscenes"),
+    ],
+)
 def test_experiment_fast_dev_run(make_cfg, tiny_world, tmp_path, experiment, dataset):
     """Every experiment's wiring (data source, system flavour, metrics) at the CPU model size."""
-    extra = [f"+experiment={experiment}", "model/net=cpu", "backbone=resnet18", "backbone.pretrained=false",
-             "trainer=cpu", "debug=fdr",
-             "data.image_hw=[32,64]", "data.batch_size=2", "data.num_workers=0"]
+    extra = [
+        f"+experiment={experiment}",
+        "model/net=cpu",
+        "backbone=resnet18",
+        "backbone.pretrained=false",
+        "trainer=cpu",
+        "debug=fdr",
+        "data.image_hw=[32,64]",
+        "data.batch_size=2",
+        "data.num_workers=0",
+    ]
     a = tiny_world["anchors"]
     extra += [f"anchors.files.agent={a}/agent.npy", f"anchors.files.map={a}/map.npy"]
     if experiment == "bench2drive":

@@ -16,13 +16,25 @@ import cv2
 import numpy as np
 
 from united.data.geometry import pose_matrix
-from united.data.schema import (AGENT_FUTURE_STEPS, EGO_FUTURE_STEPS, FRAME_DT, MAP_CLASSES, PATH_POINTS,
-                                PATH_SPACING_M, SPEED_STEPS, Agents, Cameras, Command, EgoFuture, EgoState,
-                                Frame, MapData)
+from united.data.schema import (
+    AGENT_FUTURE_STEPS,
+    EGO_FUTURE_STEPS,
+    FRAME_DT,
+    MAP_CLASSES,
+    PATH_POINTS,
+    PATH_SPACING_M,
+    SPEED_STEPS,
+    Agents,
+    Cameras,
+    Command,
+    EgoFuture,
+    EgoState,
+    Frame,
+    MapData,
+)
 
 # (x, y, label, track id) in every frame's ego frame; the last two lie outside a +-50 m perception range.
-AGENTS = ((10.0, 2.0, 0, 100), (-20.0, 5.0, 5, 101), (30.0, -10.0, 7, 102), (70.0, 0.0, 1, 103),
-          (0.0, -60.0, 0, 104))
+AGENTS = ((10.0, 2.0, 0, 100), (-20.0, 5.0, 5, 101), (30.0, -10.0, 7, 102), (70.0, 0.0, 1, 103), (0.0, -60.0, 0, 104))
 DIVIDER, CROSSING, BOUNDARY = (MAP_CLASSES.index(c) for c in ("lane_divider", "ped_crossing", "road_boundary"))
 
 
@@ -60,9 +72,17 @@ class FakeSource:
 
     name = "fake"
 
-    def __init__(self, splits: dict[str, list[tuple[str, int]]], num_views: int = 2,
-                 image_hw: tuple[int, int] = (24, 48), speed: float = 4.0, agents=AGENTS,
-                 image_dir: str | Path | None = None, bad_frames=(), root: str = "memory://fake"):
+    def __init__(
+        self,
+        splits: dict[str, list[tuple[str, int]]],
+        num_views: int = 2,
+        image_hw: tuple[int, int] = (24, 48),
+        speed: float = 4.0,
+        agents=AGENTS,
+        image_dir: str | Path | None = None,
+        bad_frames=(),
+        root: str = "memory://fake",
+    ):
         self.splits = {name: list(scenes) for name, scenes in splits.items()}
         self.lengths = {scene: n for scenes in self.splits.values() for scene, n in scenes}
         self.scene_number = {scene: k for k, scene in enumerate(self.lengths)}
@@ -85,10 +105,17 @@ class FakeSource:
             raise FileNotFoundError(f"{self.root}/{scene}/{index:04d}.npz: no such file")
         self.loads += 1
         k = self.scene_number[scene]
-        return Frame(token=f"{scene}-{index:03d}", scene=scene, index=index, timestamp=100.0 * k + FRAME_DT * index,
-                     cameras=self._cameras(scene, index, with_images), ego=self._ego(k, index),
-                     agents=self._agents(), map=MapData(*map_lines()),
-                     ego_future=self._ego_future(self.lengths[scene] - 1 - index)).validate(self.root)
+        return Frame(
+            token=f"{scene}-{index:03d}",
+            scene=scene,
+            index=index,
+            timestamp=100.0 * k + FRAME_DT * index,
+            cameras=self._cameras(scene, index, with_images),
+            ego=self._ego(k, index),
+            agents=self._agents(),
+            map=MapData(*map_lines()),
+            ego_future=self._ego_future(self.lengths[scene] - 1 - index),
+        ).validate(self.root)
 
     def _image_path(self, scene: str, index: int, view: int) -> Path:
         return self.image_dir / scene / f"{index:04d}_{view}.jpg"
@@ -106,8 +133,9 @@ class FakeSource:
     def _cameras(self, scene: str, index: int, with_images: bool) -> Cameras:
         images = None
         if with_images and self.image_dir is not None:
-            images = np.stack([cv2.imread(str(self._image_path(scene, index, v)))[..., ::-1]
-                               for v in range(self.num_views)])
+            images = np.stack(
+                [cv2.imread(str(self._image_path(scene, index, v)))[..., ::-1] for v in range(self.num_views)]
+            )
         elif with_images:
             values = np.array([image_value(index, v) for v in range(self.num_views)], np.uint8)
             images = np.broadcast_to(values[:, None, None, None], (self.num_views, *self.image_hw, 3)).copy()
@@ -128,9 +156,14 @@ class FakeSource:
         future = xy[:, None] + steps * np.array([1.0, 0.0], np.float32)  # 2 m/s along +x
         valid = np.ones((n, AGENT_FUTURE_STEPS), bool)
         valid[:, -2:] = np.arange(n)[:, None] % 2 == 1  # odd agents leave the log early
-        return Agents(boxes, np.tile(np.array([[2.0, 0.0]], np.float32), (n, 1)),
-                      np.array([a[2] for a in self.agents], np.int64), np.array([a[3] for a in self.agents], np.int64),
-                      future.astype(np.float32), valid)
+        return Agents(
+            boxes,
+            np.tile(np.array([[2.0, 0.0]], np.float32), (n, 1)),
+            np.array([a[2] for a in self.agents], np.int64),
+            np.array([a[3] for a in self.agents], np.int64),
+            future.astype(np.float32),
+            valid,
+        )
 
     def _ego_future(self, frames_left: int) -> EgoFuture:
         t = FRAME_DT * np.arange(1, EGO_FUTURE_STEPS + 1)
@@ -138,6 +171,11 @@ class FakeSource:
         path_s = PATH_SPACING_M * np.arange(1, PATH_POINTS + 1)
         path = np.stack([path_s, np.zeros_like(path_s)], 1)
         travelled = self.speed * FRAME_DT * frames_left
-        return EgoFuture(poses.astype(np.float32), np.arange(1, EGO_FUTURE_STEPS + 1) <= frames_left,
-                         path.astype(np.float32), path_s <= travelled,
-                         np.full(SPEED_STEPS, self.speed, np.float32), np.arange(1, SPEED_STEPS + 1) <= frames_left)
+        return EgoFuture(
+            poses.astype(np.float32),
+            np.arange(1, EGO_FUTURE_STEPS + 1) <= frames_left,
+            path.astype(np.float32),
+            path_s <= travelled,
+            np.full(SPEED_STEPS, self.speed, np.float32),
+            np.arange(1, SPEED_STEPS + 1) <= frames_left,
+        )

@@ -20,19 +20,29 @@ from united.metrics.detection import ATTRIBUTES, BoxSet, attribute_name
 
 # nuScenes category of each of our AGENT_CLASSES used in the fixture (devkit maps them back).
 CATEGORY_OF_CLASS: dict[str, str] = {
-    "car": "vehicle.car", "truck": "vehicle.truck", "bus": "vehicle.bus.rigid", "trailer": "vehicle.trailer",
-    "construction_vehicle": "vehicle.construction", "pedestrian": "human.pedestrian.adult",
-    "motorcycle": "vehicle.motorcycle", "bicycle": "vehicle.bicycle", "traffic_cone": "movable_object.trafficcone",
+    "car": "vehicle.car",
+    "truck": "vehicle.truck",
+    "bus": "vehicle.bus.rigid",
+    "trailer": "vehicle.trailer",
+    "construction_vehicle": "vehicle.construction",
+    "pedestrian": "human.pedestrian.adult",
+    "motorcycle": "vehicle.motorcycle",
+    "bicycle": "vehicle.bicycle",
+    "traffic_cone": "movable_object.trafficcone",
     "barrier": "movable_object.barrier",
 }
 # attributes an annotator may give each class (nuScenes' attribute table; cones and barriers have none)
 ATTRIBUTES_OF_CLASS: dict[str, tuple[str, ...]] = {
-    "car": ("vehicle.moving", "vehicle.parked", "vehicle.stopped"), "truck": ("vehicle.moving", "vehicle.parked"),
-    "bus": ("vehicle.moving", "vehicle.stopped"), "trailer": ("vehicle.parked",),
-    "construction_vehicle": ("vehicle.parked",), "motorcycle": ("cycle.with_rider", "cycle.without_rider"),
+    "car": ("vehicle.moving", "vehicle.parked", "vehicle.stopped"),
+    "truck": ("vehicle.moving", "vehicle.parked"),
+    "bus": ("vehicle.moving", "vehicle.stopped"),
+    "trailer": ("vehicle.parked",),
+    "construction_vehicle": ("vehicle.parked",),
+    "motorcycle": ("cycle.with_rider", "cycle.without_rider"),
     "bicycle": ("cycle.with_rider", "cycle.without_rider"),
     "pedestrian": ("pedestrian.moving", "pedestrian.standing", "pedestrian.sitting_lying_down"),
-    "traffic_cone": (), "barrier": (),
+    "traffic_cone": (),
+    "barrier": (),
 }
 
 
@@ -55,8 +65,14 @@ def yaw_to_quaternion(yaw: float) -> list[float]:
 
 def _instances(rng: np.random.Generator, labels: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Start boxes (ego frame of frame 0) and constant velocities of the instances of one scene."""
-    sizes = {"car": (4.5, 1.9, 1.6), "pedestrian": (0.7, 0.7, 1.8), "truck": (8.0, 2.5, 3.0),
-             "barrier": (2.0, 0.5, 1.0), "traffic_cone": (0.4, 0.4, 0.8), "bicycle": (1.8, 0.6, 1.4)}
+    sizes = {
+        "car": (4.5, 1.9, 1.6),
+        "pedestrian": (0.7, 0.7, 1.8),
+        "truck": (8.0, 2.5, 3.0),
+        "barrier": (2.0, 0.5, 1.0),
+        "traffic_cone": (0.4, 0.4, 0.8),
+        "bicycle": (1.8, 0.6, 1.4),
+    }
     n = len(labels)
     boxes = np.zeros((n, 7))
     boxes[:, 0] = rng.uniform(-25, 25, n)
@@ -84,49 +100,102 @@ def build_samples(seed: int = 0, labels: list[int] | None = None) -> list[Fixtur
             g[:, :2] += 0.5 * k * (vel @ start[:2, :2].T)
             choices = [ATTRIBUTES_OF_CLASS[AGENT_CLASSES[c]] for c in labels]
             attrs = np.array([ATTRIBUTES.index(attr_rng.choice(c)) if c else -1 for c in choices])
-            samples.append(FixtureSample(f"s{s}_{k}", f"scene-{s:04d}", 1_500_000_000_000_000 + s * 10**8 + k * 500_000,
-                                         ego, g, np.array(labels), [f"inst{s}_{i}" for i in range(len(labels))],
-                                         attrs))
+            samples.append(
+                FixtureSample(
+                    f"s{s}_{k}",
+                    f"scene-{s:04d}",
+                    1_500_000_000_000_000 + s * 10**8 + k * 500_000,
+                    ego,
+                    g,
+                    np.array(labels),
+                    [f"inst{s}_{i}" for i in range(len(labels))],
+                    attrs,
+                )
+            )
     return samples
 
 
-def write_nuscenes(root: Path, samples: list[FixtureSample], version: str = "v1.0-mini", split: str = "tiny_val"
-                   ) -> None:
+def write_nuscenes(
+    root: Path, samples: list[FixtureSample], version: str = "v1.0-mini", split: str = "tiny_val"
+) -> None:
     """Write the 13 tables, ``splits.json`` and the map PNG under ``root``."""
     (root / version).mkdir(parents=True, exist_ok=True)
     (root / "maps").mkdir(exist_ok=True)
     cv2.imwrite(str(root / "maps" / "tiny.png"), np.zeros((8, 8), np.uint8))
     scenes = sorted({s.scene for s in samples})
-    tables: dict[str, list[dict]] = {k: [] for k in (
-        "scene", "sample", "sample_data", "sample_annotation", "instance", "ego_pose", "calibrated_sensor")}
+    tables: dict[str, list[dict]] = {
+        k: []
+        for k in ("scene", "sample", "sample_data", "sample_annotation", "instance", "ego_pose", "calibrated_sensor")
+    }
     tables["sensor"] = [{"token": "sensor_lidar", "channel": "LIDAR_TOP", "modality": "lidar"}]
-    tables["log"] = [{"token": "log0", "logfile": "tiny", "vehicle": "v", "date_captured": "2020-01-01",
-                      "location": "boston-seaport"}]
-    tables["map"] = [{"token": "map0", "log_tokens": ["log0"], "category": "semantic_prior",
-                      "filename": "maps/tiny.png"}]
+    tables["log"] = [
+        {
+            "token": "log0",
+            "logfile": "tiny",
+            "vehicle": "v",
+            "date_captured": "2020-01-01",
+            "location": "boston-seaport",
+        }
+    ]
+    tables["map"] = [
+        {"token": "map0", "log_tokens": ["log0"], "category": "semantic_prior", "filename": "maps/tiny.png"}
+    ]
     tables["category"] = [{"token": f"cat_{n}", "name": n, "description": n} for n in CATEGORY_OF_CLASS.values()]
     tables["attribute"] = [{"token": f"attr_{a}", "name": a, "description": ""} for a in ATTRIBUTES]
     tables["visibility"] = [{"token": str(i), "level": f"v{i}", "description": ""} for i in range(1, 5)]
-    tables["calibrated_sensor"] = [{"token": "cs_lidar", "sensor_token": "sensor_lidar", "translation": [0, 0, 1.8],
-                                    "rotation": [1, 0, 0, 0], "camera_intrinsic": []}]
+    tables["calibrated_sensor"] = [
+        {
+            "token": "cs_lidar",
+            "sensor_token": "sensor_lidar",
+            "translation": [0, 0, 1.8],
+            "rotation": [1, 0, 0, 0],
+            "camera_intrinsic": [],
+        }
+    ]
     instances: dict[str, list[str]] = {}
     for name in scenes:
         seq = [s for s in samples if s.scene == name]
-        tables["scene"].append({"token": f"tok_{name}", "name": name, "description": "", "log_token": "log0",
-                                "nbr_samples": len(seq), "first_sample_token": seq[0].token,
-                                "last_sample_token": seq[-1].token})
+        tables["scene"].append(
+            {
+                "token": f"tok_{name}",
+                "name": name,
+                "description": "",
+                "log_token": "log0",
+                "nbr_samples": len(seq),
+                "first_sample_token": seq[0].token,
+                "last_sample_token": seq[-1].token,
+            }
+        )
         for k, s in enumerate(seq):
             prev, nxt = (seq[k - 1].token if k else ""), (seq[k + 1].token if k + 1 < len(seq) else "")
-            tables["sample"].append({"token": s.token, "timestamp": s.timestamp, "scene_token": f"tok_{name}",
-                                     "prev": prev, "next": nxt})
+            tables["sample"].append(
+                {"token": s.token, "timestamp": s.timestamp, "scene_token": f"tok_{name}", "prev": prev, "next": nxt}
+            )
             yaw = float(np.arctan2(s.ego2global[1, 0], s.ego2global[0, 0]))
-            tables["ego_pose"].append({"token": f"ep_{s.token}", "timestamp": s.timestamp,
-                                       "translation": s.ego2global[:3, 3].tolist(), "rotation": yaw_to_quaternion(yaw)})
-            tables["sample_data"].append({
-                "token": f"sd_{s.token}", "sample_token": s.token, "ego_pose_token": f"ep_{s.token}",
-                "calibrated_sensor_token": "cs_lidar", "timestamp": s.timestamp, "fileformat": "pcd",
-                "is_key_frame": True, "height": 0, "width": 0, "filename": f"samples/LIDAR_TOP/{s.token}.pcd.bin",
-                "prev": f"sd_{prev}" if prev else "", "next": f"sd_{nxt}" if nxt else ""})
+            tables["ego_pose"].append(
+                {
+                    "token": f"ep_{s.token}",
+                    "timestamp": s.timestamp,
+                    "translation": s.ego2global[:3, 3].tolist(),
+                    "rotation": yaw_to_quaternion(yaw),
+                }
+            )
+            tables["sample_data"].append(
+                {
+                    "token": f"sd_{s.token}",
+                    "sample_token": s.token,
+                    "ego_pose_token": f"ep_{s.token}",
+                    "calibrated_sensor_token": "cs_lidar",
+                    "timestamp": s.timestamp,
+                    "fileformat": "pcd",
+                    "is_key_frame": True,
+                    "height": 0,
+                    "width": 0,
+                    "filename": f"samples/LIDAR_TOP/{s.token}.pcd.bin",
+                    "prev": f"sd_{prev}" if prev else "",
+                    "next": f"sd_{nxt}" if nxt else "",
+                }
+            )
             for i, (box, lab, inst) in enumerate(zip(s.gt_boxes_global, s.gt_labels, s.gt_instance)):
                 instances.setdefault(inst, [CATEGORY_OF_CLASS[AGENT_CLASSES[lab]]]).append(f"ann_{s.token}_{i}")
     for s in samples:  # annotations, linked along each instance
@@ -134,16 +203,32 @@ def write_nuscenes(root: Path, samples: list[FixtureSample], version: str = "v1.
         for i, (box, inst, attr) in enumerate(zip(s.gt_boxes_global, s.gt_instance, attrs)):
             anns = instances[inst][1:]
             k = anns.index(f"ann_{s.token}_{i}")
-            tables["sample_annotation"].append({
-                "token": f"ann_{s.token}_{i}", "sample_token": s.token, "instance_token": inst,
-                "visibility_token": "4", "attribute_tokens": [f"attr_{ATTRIBUTES[attr]}"] if attr >= 0 else [],
-                "translation": box[:3].tolist(),
-                "size": [box[4], box[3], box[5]], "rotation": yaw_to_quaternion(box[6]),
-                "prev": anns[k - 1] if k else "", "next": anns[k + 1] if k + 1 < len(anns) else "",
-                "num_lidar_pts": 10, "num_radar_pts": 0})
+            tables["sample_annotation"].append(
+                {
+                    "token": f"ann_{s.token}_{i}",
+                    "sample_token": s.token,
+                    "instance_token": inst,
+                    "visibility_token": "4",
+                    "attribute_tokens": [f"attr_{ATTRIBUTES[attr]}"] if attr >= 0 else [],
+                    "translation": box[:3].tolist(),
+                    "size": [box[4], box[3], box[5]],
+                    "rotation": yaw_to_quaternion(box[6]),
+                    "prev": anns[k - 1] if k else "",
+                    "next": anns[k + 1] if k + 1 < len(anns) else "",
+                    "num_lidar_pts": 10,
+                    "num_radar_pts": 0,
+                }
+            )
     for inst, (cat, *anns) in instances.items():
-        tables["instance"].append({"token": inst, "category_token": f"cat_{cat}", "nbr_annotations": len(anns),
-                                   "first_annotation_token": anns[0], "last_annotation_token": anns[-1]})
+        tables["instance"].append(
+            {
+                "token": inst,
+                "category_token": f"cat_{cat}",
+                "nbr_annotations": len(anns),
+                "first_annotation_token": anns[0],
+                "last_annotation_token": anns[-1],
+            }
+        )
     for name, rows in tables.items():
         (root / version / f"{name}.json").write_text(json.dumps(rows))
     (root / version / "splits.json").write_text(json.dumps({split: scenes}))
@@ -166,14 +251,31 @@ def ego_frame_gt(samples: list[FixtureSample]) -> list[BoxSet]:
     out = []
     for s, vel in zip(samples, gt_velocity_global(samples)):
         global2ego = np.linalg.inv(s.ego2global)
-        out.append(BoxSet(transform_boxes(s.gt_boxes_global, global2ego), rotate_vectors(vel, global2ego),
-                          s.gt_labels, track_ids=np.array(s.gt_instance), attributes=s.gt_attributes))
+        out.append(
+            BoxSet(
+                transform_boxes(s.gt_boxes_global, global2ego),
+                rotate_vectors(vel, global2ego),
+                s.gt_labels,
+                track_ids=np.array(s.gt_instance),
+                attributes=s.gt_attributes,
+            )
+        )
     return out
 
 
-def noisy_boxes(gts: list[BoxSet], seed: int, drop: float = 0.15, xy_sigma: float = 0.9, size_jitter: float = 0.2,
-                yaw_sigma: float = 0.4, vel_sigma: float = 0.5, n_fp: int = 3, fp_labels: tuple[int, ...] = (0, 5, 1),
-                fp_range: float = 30.0, score_range: tuple[float, float] = (0.0, 1.0)) -> list[BoxSet]:
+def noisy_boxes(
+    gts: list[BoxSet],
+    seed: int,
+    drop: float = 0.15,
+    xy_sigma: float = 0.9,
+    size_jitter: float = 0.2,
+    yaw_sigma: float = 0.4,
+    vel_sigma: float = 0.5,
+    n_fp: int = 3,
+    fp_labels: tuple[int, ...] = (0, 5, 1),
+    fp_range: float = 30.0,
+    score_range: tuple[float, float] = (0.0, 1.0),
+) -> list[BoxSet]:
     """Predictions from GT: each box dropped with probability ``drop``, the rest jittered (centre ~ N(0, xy_sigma),
     sizes x U(1 -+ size_jitter), yaw and velocity Gaussian), plus ``n_fp`` car-sized false positives per sample
     (labels drawn from ``fp_labels``, default car / pedestrian / truck) and uniform random scores. The defaults are
@@ -187,20 +289,34 @@ def noisy_boxes(gts: list[BoxSet], seed: int, drop: float = 0.15, xy_sigma: floa
         boxes[:, 3:6] *= rng.uniform(1 - size_jitter, 1 + size_jitter, (len(boxes), 3))
         boxes[:, 6] += rng.normal(0, yaw_sigma, len(boxes))
         vel = g.velocity[keep] + rng.normal(0, vel_sigma, (len(boxes), 2))
-        fp = np.column_stack([rng.uniform(-fp_range, fp_range, (n_fp, 2)), np.full(n_fp, 0.8),
-                              np.tile([4.0, 1.8, 1.5], (n_fp, 1)), rng.uniform(-3, 3, n_fp)])
+        fp = np.column_stack(
+            [
+                rng.uniform(-fp_range, fp_range, (n_fp, 2)),
+                np.full(n_fp, 0.8),
+                np.tile([4.0, 1.8, 1.5], (n_fp, 1)),
+                rng.uniform(-3, 3, n_fp),
+            ]
+        )
         labels = np.concatenate([g.labels[keep], rng.choice(fp_labels, n_fp)])
         fp_vel = rng.normal(0, 1, (n_fp, 2))
-        out.append(BoxSet(np.vstack([boxes, fp]), np.vstack([vel, fp_vel]), labels,
-                          scores=rng.uniform(*score_range, len(labels))))
+        out.append(
+            BoxSet(
+                np.vstack([boxes, fp]), np.vstack([vel, fp_vel]), labels, scores=rng.uniform(*score_range, len(labels))
+            )
+        )
     return out
 
 
 def _result_box(s: FixtureSample, box: np.ndarray, vel: np.ndarray) -> dict:
     """Devkit result fields shared by detection and tracking: global translation, [w, l, h], quaternion."""
     g = transform_boxes(box[None], s.ego2global)[0]
-    return {"sample_token": s.token, "translation": g[:3].tolist(), "size": [g[4], g[3], g[5]],
-            "rotation": yaw_to_quaternion(g[6]), "velocity": rotate_vectors(vel, s.ego2global).tolist()}
+    return {
+        "sample_token": s.token,
+        "translation": g[:3].tolist(),
+        "size": [g[4], g[3], g[5]],
+        "rotation": yaw_to_quaternion(g[6]),
+        "velocity": rotate_vectors(vel, s.ego2global).tolist(),
+    }
 
 
 def write_results(path: Path, samples: list[FixtureSample], preds: list[BoxSet], tracking: bool = False) -> None:

@@ -3,18 +3,41 @@ import math
 
 import pytest
 
-from united.metrics.bench2drive import (ABILITIES, bench2drive_scores, junction_completion, load_records,
-                                        load_route_types, route_score)
+from united.metrics.bench2drive import (
+    ABILITIES,
+    bench2drive_scores,
+    junction_completion,
+    load_records,
+    load_route_types,
+    route_score,
+)
 
-EMPTY = {k: [] for k in ("collisions_layout", "collisions_pedestrian", "collisions_vehicle", "red_light",
-                         "stop_infraction", "outside_route_lanes", "min_speed_infractions",
-                         "yield_emergency_vehicle_infractions", "scenario_timeouts", "route_dev", "vehicle_blocked",
-                         "route_timeout")}
+EMPTY = {
+    k: []
+    for k in (
+        "collisions_layout",
+        "collisions_pedestrian",
+        "collisions_vehicle",
+        "red_light",
+        "stop_infraction",
+        "outside_route_lanes",
+        "min_speed_infractions",
+        "yield_emergency_vehicle_infractions",
+        "scenario_timeouts",
+        "route_dev",
+        "vehicle_blocked",
+        "route_timeout",
+    )
+}
 
 
 def _record(rid, status, completion, rep=0, **infractions):
-    return {"route_id": f"RouteScenario_{rid}_rep{rep}", "status": status, "infractions": {**EMPTY, **infractions},
-            "scores": {"score_route": completion, "score_penalty": 1.0, "score_composed": 0.0}}
+    return {
+        "route_id": f"RouteScenario_{rid}_rep{rep}",
+        "status": status,
+        "infractions": {**EMPTY, **infractions},
+        "scores": {"score_route": completion, "score_penalty": 1.0, "score_composed": 0.0},
+    }
 
 
 @pytest.fixture
@@ -23,8 +46,13 @@ def records_file(tmp_path):
         _record(1, "Perfect", 100.0),
         _record(2, "Completed", 100.0, collisions_vehicle=["hit"], red_light=["ran"]),  # 100 * 0.6 * 0.7
         _record(3, "Failed - Agent got blocked", 50.0, min_speed_infractions=["slow"]),
-        _record(4, "Completed", 100.0, min_speed_infractions=["slow"],
-                outside_route_lanes=["Agent went outside its route lanes for about 12.5% of the route"]),
+        _record(
+            4,
+            "Completed",
+            100.0,
+            min_speed_infractions=["slow"],
+            outside_route_lanes=["Agent went outside its route lanes for about 12.5% of the route"],
+        ),
     ]
     path = tmp_path / "merged.json"
     path.write_text(json.dumps({"_checkpoint": {"records": records}}))
@@ -61,11 +89,21 @@ def test_official_ability_lists():
 #   301 ControlLoss: Emergency_Brake; 302 PedestrianCrossing, 303 OppositeVehicleRunningRedLight: EB + TS
 #   401 InvadingTurn, 402 YieldToEmergencyVehicle: Give_Way
 #   501 T_Junction, 502 VanillaNonSignalizedTurnEncounterStopsign, 503 (no record) ...RedLight: Traffic_Signs
-ROUTES = {"101": ["ParkedObstacle", "Accident"], "102": ["Accident"], "103": ["ConstructionObstacle"],
-          "201": ["HighwayExit"], "202": ["SignalizedJunctionLeftTurn"], "301": ["ControlLoss"],
-          "302": ["PedestrianCrossing"], "303": ["OppositeVehicleRunningRedLight"], "401": ["InvadingTurn"],
-          "402": ["YieldToEmergencyVehicle"], "501": ["T_Junction"],
-          "502": ["VanillaNonSignalizedTurnEncounterStopsign"], "503": ["VanillaSignalizedTurnEncounterRedLight"]}
+ROUTES = {
+    "101": ["ParkedObstacle", "Accident"],
+    "102": ["Accident"],
+    "103": ["ConstructionObstacle"],
+    "201": ["HighwayExit"],
+    "202": ["SignalizedJunctionLeftTurn"],
+    "301": ["ControlLoss"],
+    "302": ["PedestrianCrossing"],
+    "303": ["OppositeVehicleRunningRedLight"],
+    "401": ["InvadingTurn"],
+    "402": ["YieldToEmergencyVehicle"],
+    "501": ["T_Junction"],
+    "502": ["VanillaNonSignalizedTurnEncounterStopsign"],
+    "503": ["VanillaSignalizedTurnEncounterRedLight"],
+}
 FRACTIONS = {"202": 0.5, "302": 0.4, "303": 0.9, "501": 0.2, "502": 0.5, "503": 0.3}
 
 
@@ -73,10 +111,13 @@ FRACTIONS = {"202": 0.5, "302": 0.4, "303": 0.9, "501": 0.2, "502": 0.5, "503": 
 def ability_case(tmp_path):
     xml = ["<routes>"]
     for rid, types in ROUTES.items():
-        scenarios = "".join(f'<scenario name="{t}_1" type="{t}"><trigger_point x="0" y="0" z="0" yaw="0"/></scenario>'
-                            for t in types)
-        xml.append(f'<route id="{rid}" town="Town12"><waypoints><position x="0" y="0" z="0"/></waypoints>'
-                   f"<scenarios>{scenarios}</scenarios><weathers/></route>")
+        scenarios = "".join(
+            f'<scenario name="{t}_1" type="{t}"><trigger_point x="0" y="0" z="0" yaw="0"/></scenario>' for t in types
+        )
+        xml.append(
+            f'<route id="{rid}" town="Town12"><waypoints><position x="0" y="0" z="0"/></waypoints>'
+            f"<scenarios>{scenarios}</scenarios><weathers/></route>"
+        )
     xml.append("</routes>")
     (tmp_path / "routes.xml").write_text("\n".join(xml))
     records = [
@@ -112,8 +153,13 @@ def test_ability_rates_as_ability_benchmark(ability_case):
     assert rates["Traffic_Signs"] == pytest.approx(100 * 4 / 10)
     assert rates["mean"] == pytest.approx((200 / 3 + 50 + 100 / 3 + 50 + 40) / 5)  # = 48
     assert res["crashed"] == [("VanillaSignalizedTurnEncounterRedLight", "503")]
-    assert res["ability_routes"] == {"Overtaking": 3, "Merging": 2, "Emergency_Brake": 3, "Give_Way": 2,
-                                     "Traffic_Signs": 5}
+    assert res["ability_routes"] == {
+        "Overtaking": 3,
+        "Merging": 2,
+        "Emergency_Brake": 3,
+        "Give_Way": 2,
+        "Traffic_Signs": 5,
+    }
     assert res["notes"] == [] and res["traffic_signs_without_junction_credit"] == []
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-
 from nusc_fixture import build_samples, ego_frame_gt, noisy_boxes, write_nuscenes, write_results
+
 from united.data.schema import AGENT_CLASSES
 from united.metrics.detection import ATTRIBUTES, BoxSet, nuscenes_detection, predicted_attributes
 
@@ -23,9 +23,14 @@ def test_equals_devkit_detection_eval(tmp_path):
     preds = noisy_boxes(gts, seed=0)
     write_results(tmp_path / "results.json", samples, preds)
     nusc = NuScenes("v1.0-mini", str(tmp_path), verbose=False)
-    official = DetectionEval(nusc, config_factory("detection_cvpr_2019"), str(tmp_path / "results.json"),
-                             "tiny_val", str(tmp_path / "out"), verbose=False).main(plot_examples=0,
-                                                                                      render_curves=False)
+    official = DetectionEval(
+        nusc,
+        config_factory("detection_cvpr_2019"),
+        str(tmp_path / "results.json"),
+        "tiny_val",
+        str(tmp_path / "out"),
+        verbose=False,
+    ).main(plot_examples=0, render_curves=False)
     ours = nuscenes_detection(preds, gts)
     assert 0.05 < ours["mAP"] < 0.95  # a non-trivial case
     assert ours["mAP"] == pytest.approx(official["mean_ap"], abs=1e-6)
@@ -38,7 +43,8 @@ def test_equals_devkit_detection_eval(tmp_path):
     assert 0.05 < ours["tp_errors"]["attr_err"] < 0.95  # GT attributes scored against the rule's, not NaN
     for name in AGENT_CLASSES:
         assert ours["label_tp_errors"][name]["attr_err"] == pytest.approx(
-            official["label_tp_errors"][name]["attr_err"], abs=1e-6, nan_ok=True), name
+            official["label_tp_errors"][name]["attr_err"], abs=1e-6, nan_ok=True
+        ), name
 
 
 def test_predicted_attributes_follow_the_submission_rule():
@@ -47,14 +53,28 @@ def test_predicted_attributes_follow_the_submission_rule():
     speed = [0.1, 0.3, 0.0, 5.0, 0.2, 1.0, 0.0, 3.0, 2.0]
     got = predicted_attributes([AGENT_CLASSES.index(n) for n in names], np.c_[np.zeros(9), speed])
     assert [ATTRIBUTES[i] if i >= 0 else "" for i in got] == [
-        "vehicle.parked", "vehicle.moving", "vehicle.stopped", "vehicle.moving", "pedestrian.standing",
-        "pedestrian.moving", "cycle.without_rider", "cycle.with_rider", ""]
+        "vehicle.parked",
+        "vehicle.moving",
+        "vehicle.stopped",
+        "vehicle.moving",
+        "pedestrian.standing",
+        "pedestrian.moving",
+        "cycle.without_rider",
+        "cycle.with_rider",
+        "",
+    ]
 
 
 def test_attribute_error_counts_mismatches_and_skips_gt_without_attribute():
     parked = ATTRIBUTES.index("vehicle.parked")
-    gt = [BoxSet([[10, 0, 0, 4, 2, 1.5, 0.0], [20, 0, 0, 4, 2, 1.5, 0.0]], [[0, 0]] * 2, [CAR, CAR],
-                 attributes=[parked, parked])]
+    gt = [
+        BoxSet(
+            [[10, 0, 0, 4, 2, 1.5, 0.0], [20, 0, 0, 4, 2, 1.5, 0.0]],
+            [[0, 0]] * 2,
+            [CAR, CAR],
+            attributes=[parked, parked],
+        )
+    ]
     pred = [BoxSet(gt[0].boxes, [[0, 0]] * 2, [CAR, CAR], scores=[0.9, 0.8])]  # still: the rule says parked
     aae = lambda: nuscenes_detection(pred, gt)["label_tp_errors"]["car"]["attr_err"]  # noqa: E731
     assert aae() == 0.0
@@ -65,8 +85,10 @@ def test_attribute_error_counts_mismatches_and_skips_gt_without_attribute():
 
 
 def test_perfect_predictions_give_map_one_for_present_classes():
-    gts = [BoxSet([[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]], [[1, 0], [0, 1]], [CAR, PED])
-           for _ in range(3)]
+    gts = [
+        BoxSet([[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]], [[1, 0], [0, 1]], [CAR, PED])
+        for _ in range(3)
+    ]
     res = nuscenes_detection(_perfect(gts), gts)
     assert res["ap"]["car"] == pytest.approx({0.5: 1.0, 1.0: 1.0, 2.0: 1.0, 4.0: 1.0})
     assert res["mAP"] == pytest.approx(0.2)  # 2 of 10 classes present, absent ones count 0
@@ -102,23 +124,45 @@ def test_torchmetrics_wrapper_equals_functional_and_drops_duplicates():
     from united.metrics.collection import DetectionMAP
 
     torch.manual_seed(0)
-    gts = [BoxSet([[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]], [[1, 0], [0, 1]], [CAR, PED],
-                  attributes=[ATTRIBUTES.index("vehicle.moving"), ATTRIBUTES.index(a)])
-           for a in ("pedestrian.moving", "pedestrian.standing")]
+    gts = [
+        BoxSet(
+            [[5, 0, 0, 4, 2, 1.5, 0.1], [0, 8, 0, 0.7, 0.7, 1.8, 1.0]],
+            [[1, 0], [0, 1]],
+            [CAR, PED],
+            attributes=[ATTRIBUTES.index("vehicle.moving"), ATTRIBUTES.index(a)],
+        )
+        for a in ("pedestrian.moving", "pedestrian.standing")
+    ]
     preds = noisy_boxes(gts, seed=2)
-    pad = lambda arrs, w: torch.stack([torch.nn.functional.pad(torch.as_tensor(a, dtype=torch.float64),  # noqa: E731
-                                                               (0, 0, 0, 8 - len(a))) for a in arrs])
+    pad = lambda arrs, w: torch.stack(
+        [
+            torch.nn.functional.pad(
+                torch.as_tensor(a, dtype=torch.float64),  # noqa: E731
+                (0, 0, 0, 8 - len(a)),
+            )
+            for a in arrs
+        ]
+    )
+
     def batch(idx):
-        return {"sample_index": torch.tensor(idx), "gt_boxes": pad([gts[i].boxes for i in idx], 7),
-                "gt_velocity": pad([gts[i].velocity for i in idx], 2),
-                "gt_labels": pad([gts[i].labels[:, None] for i in idx], 1)[..., 0].long(),
-                "gt_attributes": pad([gts[i].attributes[:, None] for i in idx], 1)[..., 0].long(),
-                "gt_agent_mask": torch.arange(8)[None] < torch.tensor([len(gts[i]) for i in idx])[:, None]}
+        return {
+            "sample_index": torch.tensor(idx),
+            "gt_boxes": pad([gts[i].boxes for i in idx], 7),
+            "gt_velocity": pad([gts[i].velocity for i in idx], 2),
+            "gt_labels": pad([gts[i].labels[:, None] for i in idx], 1)[..., 0].long(),
+            "gt_attributes": pad([gts[i].attributes[:, None] for i in idx], 1)[..., 0].long(),
+            "gt_agent_mask": torch.arange(8)[None] < torch.tensor([len(gts[i]) for i in idx])[:, None],
+        }
+
     def pred(idx):
-        return {"boxes": pad([preds[i].boxes for i in idx], 7), "velocity": pad([preds[i].velocity for i in idx], 2),
-                "labels": pad([preds[i].labels[:, None] for i in idx], 1)[..., 0].long(),
-                "scores": pad([preds[i].scores[:, None] for i in idx], 1)[..., 0],
-                "mask": torch.arange(8)[None] < torch.tensor([len(preds[i]) for i in idx])[:, None]}
+        return {
+            "boxes": pad([preds[i].boxes for i in idx], 7),
+            "velocity": pad([preds[i].velocity for i in idx], 2),
+            "labels": pad([preds[i].labels[:, None] for i in idx], 1)[..., 0].long(),
+            "scores": pad([preds[i].scores[:, None] for i in idx], 1)[..., 0],
+            "mask": torch.arange(8)[None] < torch.tensor([len(preds[i]) for i in idx])[:, None],
+        }
+
     metric = DetectionMAP()
     metric.update(pred([0, 1]), batch([0, 1]))
     metric.update(pred([1]), batch([1]))  # a padded duplicate of sample 1

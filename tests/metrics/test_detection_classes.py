@@ -15,10 +15,20 @@ def two_class_frame() -> tuple[dict, dict]:
     boxes = torch.tensor([[[10.0, 2.0, 0.8, 4.6, 1.9, 1.6, 0.3], [6.0, -4.0, 0.9, 0.6, 0.6, 1.75, 1.0]]])
     velocity = torch.tensor([[[3.0, 0.0], [0.0, 1.0]]])
     labels = torch.tensor([[CAR, PED]])
-    pred = {"boxes": boxes, "velocity": velocity, "labels": labels, "scores": torch.tensor([[0.9, 0.8]]),
-            "mask": torch.ones(1, 2, dtype=torch.bool)}
-    batch = {"sample_index": torch.tensor([0]), "gt_boxes": boxes, "gt_velocity": velocity, "gt_labels": labels,
-             "gt_agent_mask": torch.ones(1, 2, dtype=torch.bool)}
+    pred = {
+        "boxes": boxes,
+        "velocity": velocity,
+        "labels": labels,
+        "scores": torch.tensor([[0.9, 0.8]]),
+        "mask": torch.ones(1, 2, dtype=torch.bool),
+    }
+    batch = {
+        "sample_index": torch.tensor([0]),
+        "gt_boxes": boxes,
+        "gt_velocity": velocity,
+        "gt_labels": labels,
+        "gt_agent_mask": torch.ones(1, 2, dtype=torch.bool),
+    }
     return pred, batch
 
 
@@ -37,9 +47,17 @@ def test_perfect_detections_of_two_classes_score_one_over_present_classes_and_a_
 
 def test_class_mean_over_every_class_is_the_devkit_result():
     pred, batch = two_class_frame()
-    res = nuscenes_detection([BoxSet(pred["boxes"][0], pred["velocity"][0], pred["labels"][0],
-                                     pred["scores"][0] - 0.5 * torch.tensor([0.0, 1.0]))],
-                             [BoxSet(batch["gt_boxes"][0] + 0.3, batch["gt_velocity"][0], batch["gt_labels"][0])])
+    res = nuscenes_detection(
+        [
+            BoxSet(
+                pred["boxes"][0],
+                pred["velocity"][0],
+                pred["labels"][0],
+                pred["scores"][0] - 0.5 * torch.tensor([0.0, 1.0]),
+            )
+        ],
+        [BoxSet(batch["gt_boxes"][0] + 0.3, batch["gt_velocity"][0], batch["gt_labels"][0])],
+    )
     assert class_mean_scores(res, list(AGENT_CLASSES)) == pytest.approx({"mAP": res["mAP"], "NDS": res["NDS"]})
 
 

@@ -15,8 +15,13 @@ def test_chamfer_of_parallel_shift_is_the_shift():
 @pytest.mark.parametrize("shift, expected", [(0.3, [1, 1, 1]), (0.8, [0, 1, 1]), (1.2, [0, 0, 1]), (2.0, [0, 0, 0])])
 def test_shifted_polylines_match_only_above_their_shift(shift, expected):
     gts = [{"lines": np.stack([_line(0), _line(5)]), "labels": np.array([0, 2])}]
-    preds = [{"lines": np.stack([_line(shift), _line(5 + shift)]), "labels": np.array([0, 2]),
-              "scores": np.array([0.9, 0.8])}]
+    preds = [
+        {
+            "lines": np.stack([_line(shift), _line(5 + shift)]),
+            "labels": np.array([0, 2]),
+            "scores": np.array([0.9, 0.8]),
+        }
+    ]
     res = chamfer_map_ap(preds, gts)
     assert [res["ap"]["lane_divider"][t] for t in (0.5, 1.0, 1.5)] == pytest.approx(expected)
     assert res["ap"]["ped_crossing"] is None  # no GT: excluded from the mean
@@ -32,5 +37,6 @@ def test_duplicate_prediction_is_a_false_positive():
 
 def test_missing_scores_are_rejected():
     with pytest.raises(ValueError, match="scores"):
-        chamfer_map_ap([{"lines": _line(0)[None], "labels": np.array([0])}],
-                       [{"lines": _line(0)[None], "labels": np.array([0])}])
+        chamfer_map_ap(
+            [{"lines": _line(0)[None], "labels": np.array([0])}], [{"lines": _line(0)[None], "labels": np.array([0])}]
+        )

@@ -23,8 +23,9 @@ def test_hand_computed_min_ade_fde_mr_epa():
         "pred_boxes": np.array([_box(0.5, 0), _box(0, 10.5), _box(30, 30)]),
         "pred_scores": np.array([0.9, 0.8, 0.7]),
         "pred_labels": np.array([CAR, TRUCK, CAR]),  # the third is a false positive
-        "pred_trajs": np.stack([np.stack([mode_a, mode_b]), np.stack([gt_future[1] + [3, 0]] * 2),
-                                np.zeros((2, 12, 2))]),
+        "pred_trajs": np.stack(
+            [np.stack([mode_a, mode_b]), np.stack([gt_future[1] + [3, 0]] * 2), np.zeros((2, 12, 2))]
+        ),
         "gt_boxes": np.array([_box(0, 0), _box(0, 10)]),
         "gt_labels": np.array([CAR, TRUCK]),
         "gt_future": gt_future,
@@ -43,9 +44,16 @@ def test_invalid_steps_are_ignored():
     gt_future[0, 6:] = 100.0  # garbage beyond the valid horizon
     mask = np.zeros((1, 12), bool)
     mask[0, :6] = True
-    sample = {"pred_boxes": np.array([_box(0, 0)]), "pred_scores": np.array([1.0]), "pred_labels": np.array([PED]),
-              "pred_trajs": np.full((1, 1, 12, 2), 0.5), "gt_boxes": np.array([_box(0, 0)]),
-              "gt_labels": np.array([PED]), "gt_future": gt_future, "gt_future_mask": mask}
+    sample = {
+        "pred_boxes": np.array([_box(0, 0)]),
+        "pred_scores": np.array([1.0]),
+        "pred_labels": np.array([PED]),
+        "pred_trajs": np.full((1, 1, 12, 2), 0.5),
+        "gt_boxes": np.array([_box(0, 0)]),
+        "gt_labels": np.array([PED]),
+        "gt_future": gt_future,
+        "gt_future_mask": mask,
+    }
     res = motion_metrics([sample])["pedestrian"]
     assert res["minFDE"] == pytest.approx(np.hypot(0.5, 0.5)) and res["EPA"] == pytest.approx(1.0)
 

@@ -5,7 +5,8 @@ import pytest
 
 from united.data.schema import SchemaError
 from united.metrics.pdm import PDMScenario, PDMScorer
-from united.metrics.pdm.common import WHEEL_BASE, StateIndex as S, initial_state
+from united.metrics.pdm.common import WHEEL_BASE, initial_state
+from united.metrics.pdm.common import StateIndex as S
 from united.metrics.pdm.reference import observed_objects
 from united.metrics.pdm.scenes import AgentSpec, RoadSpec, straight_clip
 from united.metrics.pdm.scorer import normalised_progress
@@ -138,12 +139,15 @@ def test_initial_state_is_navsims_ego_status_state():
     scenario = PDMScenario.from_clip(straight_clip(ego_speed=speed, human=arc))
     assert scenario.ego[S.VELOCITY_X] == pytest.approx(speed)
     assert scenario.ego[[S.STEERING_ANGLE, S.ANGULAR_VELOCITY, S.ANGULAR_ACCELERATION]].tolist() == [0.0, 0.0, 0.0]
-    assert len(scenario.human_history) == 14 and not scenario.human_history[:, S.ANGULAR_VELOCITY:].any()
+    assert len(scenario.human_history) == 14 and not scenario.human_history[:, S.ANGULAR_VELOCITY :].any()
 
 
 def test_tracks_interpolation_and_single_observation_quirk():
-    agents = [AgentSpec(1, 10.0, 3.5, vx=4.0), AgentSpec(2, 30.0, 3.5, frames=(0,)),
-              AgentSpec(3, 50.0, 3.5, vx=2.0, frames=(2, 3, 4))]
+    agents = [
+        AgentSpec(1, 10.0, 3.5, vx=4.0),
+        AgentSpec(2, 30.0, 3.5, frames=(0,)),
+        AgentSpec(3, 50.0, 3.5, vx=2.0, frames=(2, 3, 4)),
+    ]
     sc = PDMScenario.from_clip(straight_clip(agents=agents))
     boxes = sc.tracks.boxes  # (51, 3, 5)
     np.testing.assert_allclose(boxes[3, 0, 0], 10.0 + 4.0 * 0.3, atol=1e-4)  # linear at 0.3 s

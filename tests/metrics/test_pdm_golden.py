@@ -31,8 +31,16 @@ def test_v1_matches_navsim(name):
     assert got == pytest.approx({k: EXPECTED[name][k] for k in COLUMNS}, abs=1e-3)
 
 
-@pytest.mark.parametrize("name", ["free_road", "slow_agent_speed_limit_8", "static_object_hit",
-                                  "stopped_ego_hit_from_behind", "lead_vehicle_followed"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "free_road",
+        "slow_agent_speed_limit_8",
+        "static_object_hit",
+        "stopped_ego_hit_from_behind",
+        "lead_vehicle_followed",
+    ],
+)
 def test_reference_matches_pdm_closed(name):
     """The PDM-Closed reference itself (rear-axle x at 1, 2, 4 s of the chosen IDM proposal)."""
     scenario = PDMScenario.from_clip(build(name)[0])

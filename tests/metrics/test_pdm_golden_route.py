@@ -109,5 +109,6 @@ def test_roadblock_search_equals_the_official_queue_on_graphs_with_cycles():
         nuplan.outgoing, nuplan.incoming, nuplan._searches = outgoing, incoming, {}
         start, targets = rng.randrange(n), rng.sample(range(n), rng.randint(1, min(3, n)))
         depth, forward = rng.randint(1, 7), rng.random() < 0.5
-        assert nuplan._search(start, targets, depth, forward) == _queue_bfs(outgoing, incoming, start, set(targets),
-                                                                             depth, forward)
+        assert nuplan._search(start, targets, depth, forward) == _queue_bfs(
+            outgoing, incoming, start, set(targets), depth, forward
+        )

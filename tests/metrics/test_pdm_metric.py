@@ -14,8 +14,19 @@ from united.metrics.pdm.scenes import AgentSpec, straight_clip
 
 
 def row(score: float, ec: float = float("nan")) -> dict:
-    return {"score": score, "nc": 1.0, "dac": 1.0, "ddc": 1.0, "ttc": score, "ep": 0.5, "comfort": 1.0,
-            "tlc": 1.0, "lk": 1.0, "hc": 1.0, "ec": ec}
+    return {
+        "score": score,
+        "nc": 1.0,
+        "dac": 1.0,
+        "ddc": 1.0,
+        "ttc": score,
+        "ep": 0.5,
+        "comfort": 1.0,
+        "tlc": 1.0,
+        "lk": 1.0,
+        "hc": 1.0,
+        "ec": ec,
+    }
 
 
 def test_metric_deduplicates_tokens_and_skips_nan():
@@ -46,8 +57,9 @@ def _ddp_worker(rank: int, init: str, out: str) -> None:
 def test_metric_syncs_across_two_gloo_processes(tmp_path):
     out = tmp_path / "result.pt"
     # fork: the children inherit the imported modules (a spawn re-imports torch, ~30 s on 2 busy cores)
-    tmp.start_processes(_ddp_worker, args=(f"file://{tmp_path / 'store'}", str(out)), nprocs=2, join=True,
-                        start_method="fork")
+    tmp.start_processes(
+        _ddp_worker, args=(f"file://{tmp_path / 'store'}", str(out)), nprocs=2, join=True, start_method="fork"
+    )
     result = torch.load(out)
     assert result["pdms"] == pytest.approx(0.5)  # (1.0 + 0.5 + 0.0) / 3 over both ranks
     assert result["ep"] == pytest.approx(0.5)

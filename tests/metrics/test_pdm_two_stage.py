@@ -9,13 +9,23 @@ from united.data.geometry import pose_matrix
 from united.metrics.pdm import TwoStageMapping, parse_mappings, share_pair_comfort, two_stage_scores
 from united.metrics.pdm.two_stage import endpoint, gaussian_weights, start_point
 
-E045 = math.exp(-0.3**2 / (2 * 0.1))  # d = 0.3 m
-E080 = math.exp(-0.4**2 / (2 * 0.1))  # d = 0.4 m
+E045 = math.exp(-(0.3**2) / (2 * 0.1))  # d = 0.3 m
+E080 = math.exp(-(0.4**2) / (2 * 0.1))  # d = 0.4 m
 
 
 def _row(score: float, **cols) -> dict:
-    base = {"score": score, "nc": 1.0, "dac": 1.0, "ddc": 1.0, "tlc": 1.0, "ttc": 1.0, "ep": 1.0, "lk": 1.0,
-            "hc": 1.0, "ec": 1.0}
+    base = {
+        "score": score,
+        "nc": 1.0,
+        "dac": 1.0,
+        "ddc": 1.0,
+        "tlc": 1.0,
+        "ttc": 1.0,
+        "ep": 1.0,
+        "lk": 1.0,
+        "hc": 1.0,
+        "ec": 1.0,
+    }
     return {**base, **cols}
 
 
@@ -36,16 +46,33 @@ def test_endpoint_is_the_last_planned_pose_in_the_global_frame():
     assert start_point(ego2global) == pytest.approx([100.0, 50.0])
 
 
-MAPPINGS = parse_mappings([
-    ["A", "B", [["A1", "B1"], ["A2", "B2"]]],
-    ["C", "D", [["C1", "D1"]]],
-])
-ROWS = {"A": _row(0.8), "B": _row(0.6), "A1": _row(1.0, nc=0.0), "A2": _row(0.5), "B1": _row(0.2), "B2": _row(0.4),
-        "C": _row(1.0), "D": _row(0.5), "C1": _row(0.9), "D1": _row(0.7)}
+MAPPINGS = parse_mappings(
+    [
+        ["A", "B", [["A1", "B1"], ["A2", "B2"]]],
+        ["C", "D", [["C1", "D1"]]],
+    ]
+)
+ROWS = {
+    "A": _row(0.8),
+    "B": _row(0.6),
+    "A1": _row(1.0, nc=0.0),
+    "A2": _row(0.5),
+    "B1": _row(0.2),
+    "B2": _row(0.4),
+    "C": _row(1.0),
+    "D": _row(0.5),
+    "C1": _row(0.9),
+    "D1": _row(0.7),
+}
 ENDPOINTS = {"A": [10.0, 0.0], "B": [5.0, 0.0], "C": [0.0, 0.0], "D": [0.0, 0.0]}
-STARTS = {"A1": [10.0, 0.0], "A2": [10.0, 0.3],  # 0 and 0.3 m from A's endpoint
-          "B1": [5.0, 3.0], "B2": [5.0, 2.0],  # 3 and 2 m from B's: uniform
-          "C1": [50.0, 0.0], "D1": [0.0, 0.0]}  # single scenes: weight 1 whatever the distance
+STARTS = {
+    "A1": [10.0, 0.0],
+    "A2": [10.0, 0.3],  # 0 and 0.3 m from A's endpoint
+    "B1": [5.0, 3.0],
+    "B2": [5.0, 2.0],  # 3 and 2 m from B's: uniform
+    "C1": [50.0, 0.0],
+    "D1": [0.0, 0.0],
+}  # single scenes: weight 1 whatever the distance
 W_A1, W_A2 = 1 / (1 + E045), E045 / (1 + E045)
 
 
@@ -71,8 +98,9 @@ def test_group_product_and_pair_average():
 def test_missing_stage_two_scenes():
     mappings = [*MAPPINGS, TwoStageMapping("E", "F", (("E1", "F1"), ("E2", "F2")))]
     rows = {**ROWS, "E": _row(1.0), "F": _row(1.0), "E1": _row(0.0)}  # E2, F1, F2 were not scored
-    res = two_stage_scores(rows, {**ENDPOINTS, "E": [0.0, 0.0], "F": [0.0, 0.0]}, {**STARTS, "E1": [9.0, 9.0]},
-                           mappings)
+    res = two_stage_scores(
+        rows, {**ENDPOINTS, "E": [0.0, 0.0], "F": [0.0, 0.0]}, {**STARTS, "E1": [9.0, 9.0]}, mappings
+    )
     full = two_stage_scores(ROWS, ENDPOINTS, STARTS, MAPPINGS)
     # E's group keeps E1 alone (weight 1), F's group is empty -> NaN -> the mapping drops out of the mean
     assert res["weights"]["E1"] == 1.0

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-
 from nusc_fixture import build_samples, ego_frame_gt, noisy_boxes, write_nuscenes, write_results
+
 from united.data.schema import AGENT_CLASSES
 from united.metrics.detection import BoxSet
 from united.metrics.tracking import CenterPointTracker, TrackFrame, nuscenes_tracking
@@ -30,12 +30,30 @@ def test_equals_devkit_tracking_eval(tmp_path):
     samples = build_samples(seed=3, labels=[0, 0, 0, 5, 5, 5, 1, 7])
     write_nuscenes(tmp_path, samples)
     gts = ego_frame_gt(samples)
-    dets = noisy_boxes(gts, seed=1, drop=0.1, xy_sigma=0.6, size_jitter=0.0, yaw_sigma=0.0, vel_sigma=0.0, n_fp=1,
-                       fp_labels=(CAR,), fp_range=20.0, score_range=(0.2, 1.0))
+    dets = noisy_boxes(
+        gts,
+        seed=1,
+        drop=0.1,
+        xy_sigma=0.6,
+        size_jitter=0.0,
+        yaw_sigma=0.0,
+        vel_sigma=0.0,
+        n_fp=1,
+        fp_labels=(CAR,),
+        fp_range=20.0,
+        score_range=(0.2, 1.0),
+    )
     preds = _track(samples, dets)
     write_results(tmp_path / "tracks.json", samples, preds, tracking=True)
-    official = TrackingEval(config_factory("tracking_nips_2019"), str(tmp_path / "tracks.json"), "tiny_val",
-                            str(tmp_path / "out"), "v1.0-mini", str(tmp_path), verbose=False).main(render_curves=False)
+    official = TrackingEval(
+        config_factory("tracking_nips_2019"),
+        str(tmp_path / "tracks.json"),
+        "tiny_val",
+        str(tmp_path / "out"),
+        "v1.0-mini",
+        str(tmp_path),
+        verbose=False,
+    ).main(render_curves=False)
     ours = nuscenes_tracking(_frames(samples, preds, gts))
     assert 0.0 < ours["AMOTA"] < 1.0
     assert ours["AMOTA"] == pytest.approx(official["amota"], abs=1e-6)
@@ -65,10 +83,16 @@ def test_id_switch_lowers_amota():
 def test_tracker_keeps_ids_of_moving_objects_and_expires_lost_tracks():
     tracker = CenterPointTracker(max_age=2)
     ego = np.eye(4)
+
     def frame(xs, labels):
         n = len(xs)
-        return BoxSet(np.column_stack([xs, np.zeros((n, 2)), np.tile([4.0, 2, 1.5], (n, 1)), np.zeros(n)]),
-                      np.tile([[2.0, 0.0]], (n, 1)), labels, scores=np.linspace(0.9, 0.5, n))
+        return BoxSet(
+            np.column_stack([xs, np.zeros((n, 2)), np.tile([4.0, 2, 1.5], (n, 1)), np.zeros(n)]),
+            np.tile([[2.0, 0.0]], (n, 1)),
+            labels,
+            scores=np.linspace(0.9, 0.5, n),
+        )
+
     a = tracker.update(frame([0.0, 10.0], [CAR, PED]), ego, 0.0).track_ids
     b = tracker.update(frame([11.0, 1.0], [PED, CAR]), ego, 0.5).track_ids  # both moved 1 m at 2 m/s
     assert b[0] == a[1] and b[1] == a[0]

@@ -57,6 +57,7 @@ def weights(tmp_path_factory):
     """A resnet18 state dict (classifier included, as timm and torchvision ship them) in both file formats."""
     import timm
     from safetensors.torch import save_file
+
     torch.manual_seed(3)
     state = timm.create_model("resnet18").state_dict()
     out = tmp_path_factory.mktemp("weights")
@@ -90,14 +91,15 @@ def offline(monkeypatch):
 
     def no_network(*args, **kwargs):
         raise socket.gaierror(-2, "Name or service not known")
+
     monkeypatch.setattr(socket, "getaddrinfo", no_network)
     monkeypatch.setattr(huggingface_hub, "try_to_load_from_cache", lambda *a, **k: None)
 
 
 @pytest.mark.parametrize("experiment", ["navsim_v1", "navsim_v2", "bench2drive", "nuscenes"])
-def test_paper_experiments_default_to_imagenet_and_stop_offline_naming_the_file_option(experiment, offline,
-                                                                                      tmp_path):
+def test_paper_experiments_default_to_imagenet_and_stop_offline_naming_the_file_option(experiment, offline, tmp_path):
     from tests.conftest import compose_cfg
+
     cfg = compose_cfg("train", [f"+experiment={experiment}"], tmp_path)
     assert cfg.backbone.name == "resnet34" and cfg.backbone.pretrained is True
     with pytest.raises(PretrainedWeightsError, match=r"cannot be downloaded.*backbone\.pretrained=/path/to/resnet34"):
@@ -106,6 +108,7 @@ def test_paper_experiments_default_to_imagenet_and_stop_offline_naming_the_file_
 
 def test_cpu_default_trains_from_scratch_and_a_file_passes_through_the_config(weights, offline, tmp_path):
     from tests.conftest import compose_cfg
+
     assert compose_cfg("train", [], tmp_path).backbone.pretrained is False
     state, folder = weights
     cfg = compose_cfg("train", [f"backbone.pretrained={folder / 'resnet18.safetensors'}"], tmp_path)

@@ -107,14 +107,32 @@ def test_memory_sublayer_uses_memory_and_skips_when_none():
 
 
 def agent_boxes(b, n):
-    return torch.cat([torch.randn(b, n, 3), torch.full((b, n, 3), 1.0), torch.zeros(b, n, 1), torch.ones(b, n, 1),
-                      torch.zeros(b, n, 3)], -1)
+    return torch.cat(
+        [
+            torch.randn(b, n, 3),
+            torch.full((b, n, 3), 1.0),
+            torch.zeros(b, n, 1),
+            torch.ones(b, n, 1),
+            torch.zeros(b, n, 3),
+        ],
+        -1,
+    )
 
 
 def tiny_decoder(tasks, **kw) -> UnifiedDiffusionDecoder:
     torch.manual_seed(0)
-    return UnifiedDiffusionDecoder(tasks, AnchorNormalizer(), dim=C, num_blocks=2, num_heads=4, num_views=1,
-                                   num_levels=1, temporal=False, num_freqs=2, **kw)
+    return UnifiedDiffusionDecoder(
+        tasks,
+        AnchorNormalizer(),
+        dim=C,
+        num_blocks=2,
+        num_heads=4,
+        num_views=1,
+        num_levels=1,
+        temporal=False,
+        num_freqs=2,
+        **kw,
+    )
 
 
 def inputs(anchors, b=2, **kw) -> DecoderInputs:
@@ -129,8 +147,9 @@ def test_initialize_weights_makes_every_block_the_identity():
     anchors = {"agent": agent_boxes(b, 5), "plan": torch.randn(b, 3, 8, 2)}
     extra = torch.randn(b, 1, C)
     _, final = dec(inputs(anchors, query_extra={"plan": extra}))
-    want = dec.embed_anchors(anchors) + torch.cat([dec.task_embed.weight[0].expand(b, 5, C),
-                                                   dec.task_embed.weight[1] + extra.expand(b, 3, C)], 1)
+    want = dec.embed_anchors(anchors) + torch.cat(
+        [dec.task_embed.weight[0].expand(b, 5, C), dec.task_embed.weight[1] + extra.expand(b, 3, C)], 1
+    )
     torch.testing.assert_close(final.feat, want, rtol=0, atol=0)
 
 
@@ -141,8 +160,9 @@ def test_decoder_refines_anchors_block_by_block():
     outs, _ = dec(inputs(anchors))
     for task, anchor in anchors.items():  # zero-initialised regression branches: each block returns its anchor
         torch.testing.assert_close(outs[-1][task]["anchor"], anchor)
-    torch.testing.assert_close(outs[-1]["motion"]["trajs"],
-                               anchors["agent"][:, :, None, None, :2].expand(-1, -1, 6, 12, -1))
+    torch.testing.assert_close(
+        outs[-1]["motion"]["trajs"], anchors["agent"][:, :, None, None, :2].expand(-1, -1, 6, 12, -1)
+    )
     for heads in dec.heads:  # as after training: non-zero refinements
         for head in heads.values():
             nn.init.normal_(head.reg[-1].weight, std=0.1)

@@ -66,8 +66,9 @@ def test_ms_deform_attn_matches_naive_loop():
 
 def test_ms_deform_attn_rejects_wrong_shapes():
     with pytest.raises(ValueError, match="spatial_shapes"):
-        ms_deform_attn(torch.zeros(1, 10, 1, 2), torch.tensor([[3, 3]]), torch.zeros(1, 1, 1, 1, 1, 2),
-                       torch.zeros(1, 1, 1, 1, 1))
+        ms_deform_attn(
+            torch.zeros(1, 10, 1, 2), torch.tensor([[3, 3]]), torch.zeros(1, 1, 1, 1, 1, 2), torch.zeros(1, 1, 1, 1, 1)
+        )
 
 
 def test_bilinear_gather_matches_grid_sample_values_and_gradients():
@@ -80,9 +81,17 @@ def test_bilinear_gather_matches_grid_sample_values_and_gradients():
     weights = torch.rand(5, len(shapes), m, dtype=torch.float64, requires_grad=True)
     rows = torch.cat([f.permute(0, 2, 3, 1).reshape(-1, c) for f in feats])
     ours = bilinear_gather(rows, tuple(shapes), (0, g * 6 * 9), image, loc, weights)  # (S, C)
+
     def reference(i, gi):
-        return sum((F.grid_sample(f[gi:gi + 1], 2 * loc[i].view(1, 1, 1, 2) - 1, align_corners=False)[0, :, 0, 0]
-                    .view(m, -1) * weights[i, lvl, :, None]).flatten() for lvl, f in enumerate(feats))
+        return sum(
+            (
+                F.grid_sample(f[gi : gi + 1], 2 * loc[i].view(1, 1, 1, 2) - 1, align_corners=False)[0, :, 0, 0].view(
+                    m, -1
+                )
+                * weights[i, lvl, :, None]
+            ).flatten()
+            for lvl, f in enumerate(feats)
+        )
 
     ref = torch.stack([reference(i, gi) for i, gi in enumerate(image.tolist())])
     torch.testing.assert_close(ours, ref)
@@ -141,8 +150,13 @@ def test_spatial_attention_equals_dense_reference_for_groups_of_keypoints():
     feats = random_features(b, v, c, [(8, 16), (4, 8)])
     assert project_keypoints(keypoints[0], ego2img, IMG_HW)[1].any(1).float().mean() > 0.5  # most points seen
     ours = sda(query, keypoints, MultiViewFeatures.build(feats, ego2img, IMG_HW))
-    want = torch.cat([dense_reference(sda, query[:, :6], keypoints[0], feats, ego2img),
-                      dense_reference(sda, query[:, 6:], keypoints[1], feats, ego2img)], 1)
+    want = torch.cat(
+        [
+            dense_reference(sda, query[:, :6], keypoints[0], feats, ego2img),
+            dense_reference(sda, query[:, 6:], keypoints[1], feats, ego2img),
+        ],
+        1,
+    )
     torch.testing.assert_close(ours, want, atol=1e-5, rtol=1e-5)
 
 
@@ -174,7 +188,7 @@ def test_points_behind_camera_get_zero_weight():
     feats = random_features(1, 1, c, [(16, 32)])
     perturbed = [f.clone() for f in feats]
     col, row = int(wrong_u / IMG_HW[1] * 32), int(wrong_v / IMG_HW[0] * 16)
-    perturbed[0][..., row - 1:row + 2, col - 1:col + 2] += 5.0
+    perturbed[0][..., row - 1 : row + 2, col - 1 : col + 2] += 5.0
     query = torch.randn(1, 1, c)
     run = lambda kp, f: sda(query, [kp], MultiViewFeatures.build(f, ego2img, IMG_HW))
     torch.testing.assert_close(run(behind, feats), run(behind, perturbed))
@@ -195,10 +209,15 @@ def test_gradients_reach_query_offsets_and_features():
     views = MultiViewFeatures.build(feats, rig(v), IMG_HW)
     keypoints = [gen("agent", boxes[:, :2], query[:, :2]), gen("map", polylines[:, 2:], query[:, 2:])]
     sda(query, keypoints, views).square().sum().backward()
-    params = {"query": query, "box offsets": gen.tasks["agent"].fraction_fc.weight,
-              "map offsets": gen.tasks["map"].offset_fc.weight, "feature level 0": feats[0],
-              "feature level 1": feats[1], "weights_fc": sda.weights_fc.weight,
-              "camera_embed": sda.camera_embed[0].weight}
+    params = {
+        "query": query,
+        "box offsets": gen.tasks["agent"].fraction_fc.weight,
+        "map offsets": gen.tasks["map"].offset_fc.weight,
+        "feature level 0": feats[0],
+        "feature level 1": feats[1],
+        "weights_fc": sda.weights_fc.weight,
+        "camera_embed": sda.camera_embed[0].weight,
+    }
     for name, p in params.items():
         assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
 

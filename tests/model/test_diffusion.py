@@ -13,8 +13,13 @@ def ddim_reference(inference_steps: int) -> DDIMScheduler:
     Its own float32 abar carries ~1e-7 rounding, which 1 / sqrt(1 - abar_t) amplifies to ~1e-5 near t = 1; with a
     float64 cumprod of its own betas the comparison below tests the update formulas themselves at 1e-6.
     """
-    sched = DDIMScheduler(num_train_timesteps=1000, beta_schedule="scaled_linear", prediction_type="sample",
-                          clip_sample=False, set_alpha_to_one=True)
+    sched = DDIMScheduler(
+        num_train_timesteps=1000,
+        beta_schedule="scaled_linear",
+        prediction_type="sample",
+        clip_sample=False,
+        set_alpha_to_one=True,
+    )
     sched.alphas_cumprod = torch.cumprod(1.0 - sched.betas.double(), dim=0)
     sched.set_timesteps(inference_steps)  # diffusers' prev_t = t - 1000 // inference_steps
     return sched

@@ -15,14 +15,16 @@ BOX = [10.0, 0.0, 1.5, 4.0, 2.0, 1.6]
 
 def test_box_keypoints_yaw_zero_and_rotated():
     kp0 = box_keypoints(torch.tensor([[BOX + [0.0]]]))[0, 0]
-    expected0 = torch.tensor([[10, 0, 1.5], [11.8, 0, 1.5], [8.2, 0, 1.5], [10, 0.9, 1.5], [10, -0.9, 1.5],
-                              [10, 0, 2.22], [10, 0, 0.78]])
+    expected0 = torch.tensor(
+        [[10, 0, 1.5], [11.8, 0, 1.5], [8.2, 0, 1.5], [10, 0.9, 1.5], [10, -0.9, 1.5], [10, 0, 2.22], [10, 0, 0.78]]
+    )
     torch.testing.assert_close(kp0, expected0)
     # yaw = pi/2: the heading (length axis) points to +y, the box's left (width axis) to -x. A sin/cos swap
     # (Sparse4D's anchor_projection bug) would leave this box unrotated.
     kp90 = box_keypoints(torch.tensor([[BOX + [math.pi / 2]]]))[0, 0]
-    expected90 = torch.tensor([[10, 0, 1.5], [10, 1.8, 1.5], [10, -1.8, 1.5], [9.1, 0, 1.5], [10.9, 0, 1.5],
-                               [10, 0, 2.22], [10, 0, 0.78]])
+    expected90 = torch.tensor(
+        [[10, 0, 1.5], [10, 1.8, 1.5], [10, -1.8, 1.5], [9.1, 0, 1.5], [10.9, 0, 1.5], [10, 0, 2.22], [10, 0, 0.78]]
+    )
     torch.testing.assert_close(kp90, expected90)
 
 
@@ -65,8 +67,9 @@ def test_polyline_keypoints_layout():
 
 def test_generator_shapes_and_initial_offsets():
     torch.manual_seed(0)
-    gen = KeypointGenerator(dim=16, num_learnable=6, map_points=5, map_offsets=2, map_heights=(0.0, 1.0),
-                            plan_points=4, plan_heights=(0.0,))
+    gen = KeypointGenerator(
+        dim=16, num_learnable=6, map_points=5, map_offsets=2, map_heights=(0.0, 1.0), plan_points=4, plan_heights=(0.0,)
+    )
     query = torch.randn(2, 3, 16)
     boxes = torch.tensor(BOX + [0.3]).expand(2, 3, 7)
     agent = gen("agent", boxes, query)

@@ -44,7 +44,7 @@ def map_batch(points, labels):
 def test_map_loss_is_invariant_to_gt_point_order():
     crit = UniTeDCriterion(AnchorNormalizer(), {"plan": "plan"})
     s = torch.linspace(-5, 5, 20)
-    line = torch.stack([s, 0.1 * s ** 2], -1)
+    line = torch.stack([s, 0.1 * s**2], -1)
     angle = torch.linspace(0, 2 * torch.pi, 20)
     ring = torch.stack([3 * angle.cos() + 8, 2 * angle.sin()], -1)  # closed: last point repeats the first
     gt = torch.stack([line, ring])[None]
@@ -52,8 +52,11 @@ def test_map_loss_is_invariant_to_gt_point_order():
     pred = {"logits": torch.randn(1, 3, 3), "anchor": torch.stack([line + 0.3, ring.roll(5, 0) * 1.1, line * 2])[None]}
     base = crit.map(pred, map_batch(gt, labels))
     ring_shifted = torch.cat([ring[7:19], ring[:7], ring[7:8]])
-    for variant in (torch.stack([line.flip(0), ring]), torch.stack([line, ring_shifted]),
-                    torch.stack([line, ring_shifted.flip(0)])):
+    for variant in (
+        torch.stack([line.flip(0), ring]),
+        torch.stack([line, ring_shifted]),
+        torch.stack([line, ring_shifted.flip(0)]),
+    ):
         other = crit.map(pred, map_batch(variant[None], labels))
         for k in base:
             torch.testing.assert_close(other[k], base[k])
@@ -66,9 +69,14 @@ def test_detection_matching_and_padding_mask():
     crit = UniTeDCriterion(AnchorNormalizer(), {"plan": "plan"})
     gt_boxes = torch.tensor([[[10.0, 0, 0, 4, 2, 1.5, 0], [-10.0, 5, 0, 4, 2, 1.5, 0]]])
     vel = torch.zeros(1, 2, 2)
-    batch = {"gt_boxes": gt_boxes, "gt_velocity": vel, "gt_labels": torch.tensor([[0, 5]]),
-             "gt_agent_mask": torch.tensor([[True, True]]),
-             "gt_agent_future": torch.zeros(1, 2, 12, 2), "gt_agent_future_mask": torch.ones(1, 2, 12, dtype=bool)}
+    batch = {
+        "gt_boxes": gt_boxes,
+        "gt_velocity": vel,
+        "gt_labels": torch.tensor([[0, 5]]),
+        "gt_agent_mask": torch.tensor([[True, True]]),
+        "gt_agent_future": torch.zeros(1, 2, 12, 2),
+        "gt_agent_future_mask": torch.ones(1, 2, 12, dtype=bool),
+    }
     enc = encode_box(gt_boxes, vel)[0]
     anchor = torch.stack([enc[1] + 0.01, torch.full((11,), 30.0), enc[0] - 0.01])[None]
     logits = torch.full((1, 3, 10), -4.0)

@@ -19,13 +19,19 @@ def uniform(lo, hi, n, seed):
     return lo + (hi - lo) * torch.rand(n, lo.shape[0], generator=g, dtype=torch.float64)
 
 
-@pytest.mark.parametrize("task, lo, hi", [
-    ("map", [-30.0, -15.0], [30.0, 15.0]),
-    ("plan", [-1.2, -20.0], [55.7, 26.0]),
-    ("path", [-2.0, -20.0], [22.0, 20.0]),
-    ("agent", [-50, -50, -5, math.log(0.1), math.log(0.1), math.log(0.1), -1, -1, -20, -20, -20],
-              [50, 50, 5, math.log(20), math.log(20), math.log(20), 1, 1, 20, 20, 20]),
-])
+@pytest.mark.parametrize(
+    "task, lo, hi",
+    [
+        ("map", [-30.0, -15.0], [30.0, 15.0]),
+        ("plan", [-1.2, -20.0], [55.7, 26.0]),
+        ("path", [-2.0, -20.0], [22.0, 20.0]),
+        (
+            "agent",
+            [-50, -50, -5, math.log(0.1), math.log(0.1), math.log(0.1), -1, -1, -20, -20, -20],
+            [50, 50, 5, math.log(20), math.log(20), math.log(20), 1, 1, 20, 20, 20],
+        ),
+    ],
+)
 def test_documented_ranges_map_to_unit_interval(norm, task, lo, hi):
     bounds = torch.tensor([lo, hi], dtype=torch.float64)
     torch.testing.assert_close(norm.encode(bounds, task), torch.tensor([[-1.0], [1.0]]).double().expand_as(bounds))
@@ -44,8 +50,11 @@ def test_plan_matches_diffusiondrive_norm_odo(norm):
 
 def test_float32_round_trips_and_named_methods(norm):
     g = torch.Generator().manual_seed(2)
-    polylines, path, box11 = torch.randn(4, 20, 20, 2, generator=g) * 10, torch.randn(3, 20, 2, generator=g) * 5, \
-        torch.randn(6, 900, 11, generator=g)
+    polylines, path, box11 = (
+        torch.randn(4, 20, 20, 2, generator=g) * 10,
+        torch.randn(3, 20, 2, generator=g) * 5,
+        torch.randn(6, 900, 11, generator=g),
+    )
     torch.testing.assert_close(norm.decode_map(norm.encode_map(polylines)), polylines, atol=1e-5, rtol=0)
     torch.testing.assert_close(norm.decode_path(norm.encode_path(path)), path, atol=1e-5, rtol=0)
     torch.testing.assert_close(norm.decode_agent(norm.encode_agent(box11)), box11, atol=1e-5, rtol=0)

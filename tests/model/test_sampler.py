@@ -22,8 +22,9 @@ def test_refreshed_queries_follow_renoised_prior(diffusion):
     x_t, x0_pred, _ = inputs(1, n, 3, seed=0)
     prior = torch.tensor([0.7, -0.4, 0.1], dtype=torch.float64).expand(1, n, 3)
     ars = AnchorRefresh({"agent": 0.3})
-    x_prev, refreshed = ars.step(diffusion, x_t, x0_pred, torch.zeros(1, n), prior, 16, 12, "agent",
-                                 generator=torch.Generator().manual_seed(1))
+    x_prev, refreshed = ars.step(
+        diffusion, x_t, x0_pred, torch.zeros(1, n), prior, 16, 12, "agent", generator=torch.Generator().manual_seed(1)
+    )
     assert refreshed.all()
     abar = diffusion.alphas_cumprod[12]
     sigma = (1 - abar).sqrt()
@@ -45,8 +46,9 @@ def test_confident_queries_take_the_exact_ddim_step_and_mask_is_returned(diffusi
 
 def test_tau_zero_refreshes_nothing(diffusion):
     x_t, x0_pred, prior = inputs(2, 5, 3, seed=3)
-    x_prev, refreshed = AnchorRefresh({"plan": 0.0}).step(diffusion, x_t, x0_pred, torch.zeros(2, 5), prior,
-                                                          8, 4, "plan")
+    x_prev, refreshed = AnchorRefresh({"plan": 0.0}).step(
+        diffusion, x_t, x0_pred, torch.zeros(2, 5), prior, 8, 4, "plan"
+    )
     assert not refreshed.any()
     assert torch.equal(x_prev, diffusion.step(x_t, x0_pred, 8, 4))
 
@@ -64,8 +66,10 @@ def test_trailing_dims_refresh_whole_queries_and_generator_is_deterministic(diff
     x_t, x0_pred, prior = (torch.randn(2, 6, 8, 2, generator=g) for _ in range(3))  # plan (B, N, K, 2)
     scores = torch.rand(2, 6, generator=g)
     ars = AnchorRefresh({"plan": 0.5})
-    run = [ars.step(diffusion, x_t, x0_pred, scores, prior, 16, 12, "plan", torch.Generator().manual_seed(6))
-           for _ in range(2)]
+    run = [
+        ars.step(diffusion, x_t, x0_pred, scores, prior, 16, 12, "plan", torch.Generator().manual_seed(6))
+        for _ in range(2)
+    ]
     assert torch.equal(run[0][0], run[1][0])
     ddim = diffusion.step(x_t, x0_pred, 16, 12)
     same = (run[0][0] == ddim).flatten(2).all(-1)  # (B, N): whole query equal to DDIM

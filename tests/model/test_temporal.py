@@ -55,8 +55,13 @@ def test_ttm_matches_equation_by_hand():
     w = [p.detach().double().numpy() for p in ttm.parameters()]  # W1, b1, W2, b2, W3, b3
     silu = lambda v: v / (1 + np.exp(-v))  # noqa: E731
     for i in range(2):
-        cond_in = np.concatenate([te_by_hand(t_hist[0, i].item(), freq), te_by_hand(10.0 - t_hist[0, i].item(), freq),
-                                  te_by_hand(dk[0, i].item(), freq)])
+        cond_in = np.concatenate(
+            [
+                te_by_hand(t_hist[0, i].item(), freq),
+                te_by_hand(10.0 - t_hist[0, i].item(), freq),
+                te_by_hand(dk[0, i].item(), freq),
+            ]
+        )
         c = w[2] @ silu(w[0] @ cond_in + w[1]) + w[3]  # Eq. (2)
         gamma_beta = w[4] @ silu(c) + w[5]
         gamma, beta = gamma_beta[:dim], gamma_beta[dim:]
@@ -85,8 +90,9 @@ C = 8
 def frame(value: float, batch: int = 2, seed: int = 0):
     """Queries filled with ``value`` + the query index, scores preferring the last queries."""
     g = torch.Generator().manual_seed(seed)
-    queries = {k: value + torch.arange(n, dtype=torch.float32)[None, :, None].expand(batch, n, C)
-               for k, n in N_QUERIES.items()}
+    queries = {
+        k: value + torch.arange(n, dtype=torch.float32)[None, :, None].expand(batch, n, C) for k, n in N_QUERIES.items()
+    }
     anchors = {k: torch.randn(batch, n, *SHAPES[k], generator=g) for k, n in N_QUERIES.items()}
     scores = {k: torch.arange(n, dtype=torch.float32).expand(batch, n) for k, n in N_QUERIES.items()}
     return queries, anchors, scores
@@ -98,8 +104,14 @@ def identity(batch=2):
 
 def push(bank, value, timestamp, t=5.0, ego2global=None, batch=2, seed=0):
     q, a, s = frame(value, batch, seed)
-    bank.push(q, a, s, torch.full((batch,), t), torch.full((batch,), timestamp, dtype=torch.float64),
-              identity(batch) if ego2global is None else ego2global)
+    bank.push(
+        q,
+        a,
+        s,
+        torch.full((batch,), t),
+        torch.full((batch,), timestamp, dtype=torch.float64),
+        identity(batch) if ego2global is None else ego2global,
+    )
     return q, a
 
 
@@ -160,8 +172,7 @@ def test_anchors_moved_into_current_ego_frame():
     np.testing.assert_allclose(moved[[3, 4, 5, 10]], box[[3, 4, 5, 10]], atol=1e-6)  # log sizes, vz kept
     for task in ("map", "plan"):
         pts = a[task][0, -1].double().numpy()  # top-scored query
-        np.testing.assert_allclose(out.anchors[task][0, 0, 0].numpy(), transform_points(pts, cur_from_hist),
-                                   atol=1e-5)
+        np.testing.assert_allclose(out.anchors[task][0, 0, 0].numpy(), transform_points(pts, cur_from_hist), atol=1e-5)
 
 
 def test_reset_all_and_per_sample():

@@ -37,7 +37,7 @@ def make_anchors(counts: dict, seed: int = 0, flavour: str = "trajectory") -> di
         speed = g.uniform(0.5, 1.5, (n, 1)) * step
         curv = g.uniform(-0.05, 0.05, (n, 1))
         x = speed * np.arange(1, p + 1)
-        return np.stack([x, curv * x ** 2], -1).astype(np.float32)
+        return np.stack([x, curv * x**2], -1).astype(np.float32)
 
     if flavour == "trajectory":
         anchors["plan"] = trajs(counts["plan"], 8, 5.0)
@@ -75,8 +75,13 @@ def make_batch(B: int = 2, T: int = 2, num_views: int = V, seed: int = 0, flavou
     ts = torch.arange(1, 13).float()
     vel = torch.rand(B, na, 2, generator=g) * 4 - 2
     s = torch.linspace(-5, 5, 20)
-    map_pts = torch.stack([s.expand(B, nm, 20) + torch.rand(B, nm, 1, generator=g) * 10,
-                           (torch.rand(B, nm, 1, generator=g) * 20 - 10).expand(B, nm, 20)], -1)
+    map_pts = torch.stack(
+        [
+            s.expand(B, nm, 20) + torch.rand(B, nm, 1, generator=g) * 10,
+            (torch.rand(B, nm, 1, generator=g) * 20 - 10).expand(B, nm, 20),
+        ],
+        -1,
+    )
     plan_x = torch.arange(1, 9).float() * 4.0
     path_x = torch.arange(1, 21).float()
     ego2global = torch.eye(4, dtype=torch.float64).repeat(B, T, 1, 1)
@@ -89,20 +94,27 @@ def make_batch(B: int = 2, T: int = 2, num_views: int = V, seed: int = 0, flavou
         "timestamp": torch.arange(T, dtype=torch.float64).expand(B, T) * 0.5,
         "frame_valid": torch.ones(B, T, dtype=torch.bool),
         "scene_start": torch.tensor([True] + [False] * (B - 1)),
-        "token": [f"tok{i}" for i in range(B)], "scene": [f"scene{i}" for i in range(B)],
+        "token": [f"tok{i}" for i in range(B)],
+        "scene": [f"scene{i}" for i in range(B)],
         "sample_index": torch.arange(B),
-        "command": torch.tensor([1, 0] * B)[:B], "ego_status": torch.randn(B, 4, generator=g),
-        "gt_boxes": boxes, "gt_velocity": vel, "gt_labels": torch.where(mask, torch.arange(na) % 10, -1),
-        "gt_track_ids": torch.arange(na).expand(B, na), "gt_agent_mask": mask,
+        "command": torch.tensor([1, 0] * B)[:B],
+        "ego_status": torch.randn(B, 4, generator=g),
+        "gt_boxes": boxes,
+        "gt_velocity": vel,
+        "gt_labels": torch.where(mask, torch.arange(na) % 10, -1),
+        "gt_track_ids": torch.arange(na).expand(B, na),
+        "gt_agent_mask": mask,
         "gt_agent_future": boxes[..., None, :2] + vel[..., None, :] * ts[:, None] * 0.5,
         "gt_agent_future_mask": mask[..., None].expand(B, na, 12).clone(),
-        "gt_map_points": map_pts, "gt_map_labels": torch.tensor([0, 1, 2, 0]).expand(B, nm),
+        "gt_map_points": map_pts,
+        "gt_map_labels": torch.tensor([0, 1, 2, 0]).expand(B, nm),
         "gt_map_mask": torch.ones(B, nm, dtype=torch.bool),
-        "gt_plan": torch.stack([plan_x, 0.05 * plan_x ** 2 / 8, torch.zeros(8)], -1).expand(B, 8, 3).clone(),
+        "gt_plan": torch.stack([plan_x, 0.05 * plan_x**2 / 8, torch.zeros(8)], -1).expand(B, 8, 3).clone(),
         "gt_plan_mask": torch.ones(B, 8, dtype=torch.bool),
-        "gt_path": torch.stack([path_x, 0.01 * path_x ** 2], -1).expand(B, 20, 2).clone(),
+        "gt_path": torch.stack([path_x, 0.01 * path_x**2], -1).expand(B, 20, 2).clone(),
         "gt_path_mask": torch.ones(B, 20, dtype=torch.bool),
-        "gt_speed": torch.full((B, 6), 8.0), "gt_speed_mask": torch.ones(B, 6, dtype=torch.bool),
+        "gt_speed": torch.full((B, 6), 8.0),
+        "gt_speed_mask": torch.ones(B, 6, dtype=torch.bool),
     }
 
 
@@ -116,8 +128,15 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-TINY = {"dim": 32, "num_blocks": 2, "num_heads": 4, "num_views": V, "image_hw": (H, W),
-        "backbone": {"name": "resnet10t"}, "decoder": {"attn_dropout": 0.0}}
+TINY = {
+    "dim": 32,
+    "num_blocks": 2,
+    "num_heads": 4,
+    "num_views": V,
+    "image_hw": (H, W),
+    "backbone": {"name": "resnet10t"},
+    "decoder": {"attn_dropout": 0.0},
+}
 COUNTS = {"agent": 12, "map": 6, "plan": 6, "path": 4, "traj": 4}
 TOPK = {"topk": {"agent": 4, "map": 2, "plan": 2, "path": 2, "traj": 2}}
 
@@ -133,7 +152,9 @@ def assert_trains(model: UniTeD, batch: dict) -> dict:
     losses = model(batch)
     assert torch.isfinite(losses["loss"]), losses
     losses["loss"].backward()
-    bad = [n for n, p in model.named_parameters() if p.requires_grad and (p.grad is None or not p.grad.isfinite().all())]
+    bad = [
+        n for n, p in model.named_parameters() if p.requires_grad and (p.grad is None or not p.grad.isfinite().all())
+    ]
     assert not bad, f"parameters without a finite gradient: {bad}"
     return losses
 
@@ -160,8 +181,11 @@ def paradigm_specs() -> dict[str, tuple]:
 
 
 def paradigm_kwargs(layout, perception, planning, memory, ars) -> dict:
-    return {"paradigm": {"layout": layout, "perception": perception, "planning": planning},
-            "memory": {"mode": memory}, "ars": {"enabled": ars}}
+    return {
+        "paradigm": {"layout": layout, "perception": perception, "planning": planning},
+        "memory": {"mode": memory},
+        "ars": {"enabled": ars},
+    }
 
 
 @pytest.mark.parametrize("name", PRESETS + sorted(EXTRA_PARADIGMS))
@@ -169,8 +193,19 @@ def test_paradigms_train_with_gradients_everywhere(name):
     spec = {**paradigm_specs(), **EXTRA_PARADIGMS}[name]
     model = tiny_model(**paradigm_kwargs(*spec))
     losses = assert_trains(model, make_batch(T=2))
-    expected = {"det/cls", "det/box", "det/cns", "det/yns", "map/cls", "map/pts", "motion/cls", "motion/reg",
-                "plan/cls", "plan/reg", "loss"}
+    expected = {
+        "det/cls",
+        "det/box",
+        "det/cns",
+        "det/yns",
+        "map/cls",
+        "map/pts",
+        "motion/cls",
+        "motion/reg",
+        "plan/cls",
+        "plan/reg",
+        "loss",
+    }
     assert set(losses) == expected
     assert (model.ttm is not None) == (spec[3] == "ttm")
 
@@ -328,8 +363,9 @@ def test_streaming_memory_resets_at_scene_start():
     assert per_slot.tolist() == [[True, False, False], [True, True, False]]
 
 
-@pytest.mark.parametrize("perception,planning,memory", [("regression", "regression", "off"),
-                                                         ("diffusion", "diffusion", "ttm")])
+@pytest.mark.parametrize(
+    "perception,planning,memory", [("regression", "regression", "off"), ("diffusion", "diffusion", "ttm")]
+)
 def test_overfit_one_batch(perception, planning, memory):
     """One sample (for diffusion: with its noise level and noise drawn once, as a fixed batch): the loss falls 4x
     within 200 AdamW steps. A learning model gets there in ~50 steps and reaches ~9-10x by step 200 on the CPUs

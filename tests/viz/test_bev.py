@@ -58,7 +58,7 @@ def test_shared_and_repeated_setups_keep_the_orientation():
 def test_frame_figure_titles_cameras_by_name_and_draws_the_bev(scene_frame: Frame):
     fig = frame_figure(scene_frame)
     titles = [ax.get_title() for ax in fig.axes]
-    assert titles[:len(scene_frame.cameras.names)] == list(scene_frame.cameras.names)
+    assert titles[: len(scene_frame.cameras.names)] == list(scene_frame.cameras.names)
     bev_ax = fig.axes[-1]
     assert bev_ax.get_xlim()[0] > bev_ax.get_xlim()[1]  # +y on the left
     _assert_road_view(bev_ax)

@@ -45,8 +45,11 @@ class StationaryAgent:
         return np.zeros((EGO_FUTURE_STEPS, 3))
 
 
-AGENTS: dict[str, type] = {"expert": ExpertAgent, "constant_velocity": ConstantVelocityAgent,
-                           "stationary": StationaryAgent}
+AGENTS: dict[str, type] = {
+    "expert": ExpertAgent,
+    "constant_velocity": ConstantVelocityAgent,
+    "stationary": StationaryAgent,
+}
 
 
 def build_agent(name: str) -> Agent:

@@ -56,14 +56,17 @@ except ImportError:
             leaderboard's base class first thins them to points 50 m apart)."""
             self._global_plan, self._global_plan_world_coord = global_plan_gps, global_plan_world_coord
 
+
 IMAGE_W, IMAGE_H = 1600, 900
 # tools/data_collect.py rig: name -> x, y, z (m, CARLA ego axes), roll, pitch, yaw (degrees), fov (degrees)
-CAMERA_RIG = {"CAM_FRONT": (0.80, 0.0, 1.60, 0.0, 0.0, 0.0, 70),
-              "CAM_FRONT_LEFT": (0.27, -0.55, 1.60, 0.0, 0.0, -55.0, 70),
-              "CAM_FRONT_RIGHT": (0.27, 0.55, 1.60, 0.0, 0.0, 55.0, 70),
-              "CAM_BACK": (-2.0, 0.0, 1.60, 0.0, 0.0, 180.0, 110),
-              "CAM_BACK_LEFT": (-0.32, -0.55, 1.60, 0.0, 0.0, -110.0, 70),
-              "CAM_BACK_RIGHT": (-0.32, 0.55, 1.60, 0.0, 0.0, 110.0, 70)}
+CAMERA_RIG = {
+    "CAM_FRONT": (0.80, 0.0, 1.60, 0.0, 0.0, 0.0, 70),
+    "CAM_FRONT_LEFT": (0.27, -0.55, 1.60, 0.0, 0.0, -55.0, 70),
+    "CAM_FRONT_RIGHT": (0.27, 0.55, 1.60, 0.0, 0.0, 55.0, 70),
+    "CAM_BACK": (-2.0, 0.0, 1.60, 0.0, 0.0, 180.0, 110),
+    "CAM_BACK_LEFT": (-0.32, -0.55, 1.60, 0.0, 0.0, -110.0, 70),
+    "CAM_BACK_RIGHT": (-0.32, 0.55, 1.60, 0.0, 0.0, 110.0, 70),
+}
 GNSS_X = -1.4  # m: the GNSS / IMU mount behind the vehicle origin
 JPEG_QUALITY = 20  # the collector saves its camera images at this quality (Env_Manager.save)
 EARTH_RADIUS_EQUA = 6378137.0  # m, CARLA's geo conversion
@@ -72,22 +75,42 @@ ROUTE_MIN_DISTANCE, ROUTE_MAX_DISTANCE = 4.0, 50.0  # team_code/planner.py Route
 
 def sensor_specs() -> list[dict]:
     """The Zoo agents' sensor suite: six cameras, IMU, GNSS and speedometer (their debug BEV camera left out)."""
-    cams = [{"type": "sensor.camera.rgb", "x": x, "y": y, "z": z, "roll": roll, "pitch": pitch, "yaw": yaw,
-             "width": IMAGE_W, "height": IMAGE_H, "fov": fov, "id": name}
-            for name, (x, y, z, roll, pitch, yaw, fov) in CAMERA_RIG.items()]
+    cams = [
+        {
+            "type": "sensor.camera.rgb",
+            "x": x,
+            "y": y,
+            "z": z,
+            "roll": roll,
+            "pitch": pitch,
+            "yaw": yaw,
+            "width": IMAGE_W,
+            "height": IMAGE_H,
+            "fov": fov,
+            "id": name,
+        }
+        for name, (x, y, z, roll, pitch, yaw, fov) in CAMERA_RIG.items()
+    ]
     mount = {"x": GNSS_X, "y": 0.0, "z": 0.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0}
-    return cams + [{"type": "sensor.other.imu", **mount, "sensor_tick": 0.05, "id": "IMU"},
-                   {"type": "sensor.other.gnss", **mount, "sensor_tick": 0.01, "id": "GPS"},
-                   {"type": "sensor.speedometer", "reading_frequency": 20, "id": "SPEED"}]
+    return cams + [
+        {"type": "sensor.other.imu", **mount, "sensor_tick": 0.05, "id": "IMU"},
+        {"type": "sensor.other.gnss", **mount, "sensor_tick": 0.01, "id": "GPS"},
+        {"type": "sensor.speedometer", "reading_frequency": 20, "id": "SPEED"},
+    ]
 
 
 def carla_matrix(x: float, y: float, z: float, roll: float, pitch: float, yaw: float) -> np.ndarray:
     """(4, 4) of a CARLA transform in its left-handed axes, angles in degrees (carla.Transform.get_matrix; the
     collector's tools/utils.py ``get_matrix``)."""
     cy, sy, cr, sr, cp, sp = (f(math.radians(a)) for a in (yaw, roll, pitch) for f in (math.cos, math.sin))
-    return np.array([[cp * cy, cy * sp * sr - sy * cr, -cy * sp * cr - sy * sr, x],
-                     [sy * cp, sy * sp * sr + cy * cr, -sy * sp * cr + cy * sr, y],
-                     [sp, -cp * sr, cp * cr, z], [0.0, 0.0, 0.0, 1.0]])
+    return np.array(
+        [
+            [cp * cy, cy * sp * sr - sy * cr, -cy * sp * cr - sy * sr, x],
+            [sy * cp, sy * sp * sr + cy * cr, -sy * sp * cr + cy * sr, y],
+            [sp, -cp * sr, cp * cr, z],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def intrinsic(fov: float, width: int = IMAGE_W, height: int = IMAGE_H) -> np.ndarray:
@@ -99,16 +122,21 @@ def intrinsic(fov: float, width: int = IMAGE_W, height: int = IMAGE_H) -> np.nda
 def rig_cameras(images: np.ndarray | None = None) -> Cameras:
     """The six cameras in the loader's order, calibrated as the collector's anno ``sensors`` record them."""
     rig = [CAMERA_RIG[name] for name in CAMERAS]
-    return Cameras(names=CAMERAS, intrinsics=np.stack([intrinsic(r[6]) for r in rig]).astype(np.float32),
-                   cam2ego=np.stack([camera_to_ego(carla_matrix(*r[:6])) for r in rig]).astype(np.float32),
-                   image_size=(IMAGE_H, IMAGE_W), images=images)
+    return Cameras(
+        names=CAMERAS,
+        intrinsics=np.stack([intrinsic(r[6]) for r in rig]).astype(np.float32),
+        cam2ego=np.stack([camera_to_ego(carla_matrix(*r[:6])) for r in rig]).astype(np.float32),
+        image_size=(IMAGE_H, IMAGE_W),
+        images=images,
+    )
 
 
 def camera_image(bgra: np.ndarray, sensor: str) -> np.ndarray:
     """(H, W, 3) RGB of a CARLA camera's BGRA frame after the collector's JPEG round trip (the training images)."""
     if bgra.shape != (IMAGE_H, IMAGE_W, 4) or bgra.dtype != np.uint8:
-        raise ValueError(f"sensor {sensor}: expected a ({IMAGE_H}, {IMAGE_W}, 4) uint8 BGRA image, got "
-                         f"{bgra.shape} {bgra.dtype}")
+        raise ValueError(
+            f"sensor {sensor}: expected a ({IMAGE_H}, {IMAGE_W}, 4) uint8 BGRA image, got {bgra.shape} {bgra.dtype}"
+        )
     _, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(bgra[..., :3]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     return cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
@@ -139,15 +167,20 @@ class RouteCommands:
     """team_code/planner.py ``RoutePlanner.run_step``: route points passed within ``min_distance`` (looking up to
     ``max_distance`` along the route) are dropped, the next one's RoadOption is the command."""
 
-    def __init__(self, points: np.ndarray, options: list[int], min_distance: float = ROUTE_MIN_DISTANCE,
-                 max_distance: float = ROUTE_MAX_DISTANCE) -> None:
+    def __init__(
+        self,
+        points: np.ndarray,
+        options: list[int],
+        min_distance: float = ROUTE_MIN_DISTANCE,
+        max_distance: float = ROUTE_MAX_DISTANCE,
+    ) -> None:
         if not len(points):
             raise ValueError("the leaderboard's route (set_global_plan) is empty")
         self.points, self.options = np.asarray(points, np.float64), list(options)
         self.min_distance, self.max_distance, self.first = min_distance, max_distance, 0
 
     def step(self, position: np.ndarray) -> int:
-        route = self.points[self.first:]
+        route = self.points[self.first :]
         if len(route) == 1:
             return self.options[self.first]
         to_pop, farthest, travelled = 0, -np.inf, 0.0
@@ -182,8 +215,10 @@ class UniTeDCarlaAgent(AutonomousAgent):
         self.route_name = name or "route"
         self.planner = ModelPlanner.from_checkpoint(checkpoint, "cuda" if torch.cuda.is_available() else "cpu")
         if self.planner.net.num_views != len(CAMERAS):
-            raise ValueError(f"{checkpoint}: the model reads {self.planner.net.num_views} cameras, the Bench2Drive rig "
-                             f"has {len(CAMERAS)} ({', '.join(CAMERAS)})")
+            raise ValueError(
+                f"{checkpoint}: the model reads {self.planner.net.num_views} cameras, the Bench2Drive rig "
+                f"has {len(CAMERAS)} ({', '.join(CAMERAS)})"
+            )
         self.follower, self.route, self.next_plan, self.step = PlanFollower(), None, -math.inf, 0
 
     def sensors(self) -> list[dict]:
@@ -209,8 +244,12 @@ class UniTeDCarlaAgent(AutonomousAgent):
         yaw = carla_yaw(math.degrees(compass) - 90.0)  # compass: 0 north (-y in CARLA), clockwise
         x, y = gnss[0] - GNSS_X * math.cos(yaw), -gnss[1] - GNSS_X * math.sin(yaw)
         speed = float(input_data["SPEED"][1]["speed"])
-        ego = EgoState(pose_matrix(x, y, yaw), np.array([speed, 0.0], np.float32),
-                       np.array([accel[0], -accel[1]], np.float32), ROAD_OPTION[option])
+        ego = EgoState(
+            pose_matrix(x, y, yaw),
+            np.array([speed, 0.0], np.float32),
+            np.array([accel[0], -accel[1]], np.float32),
+            ROAD_OPTION[option],
+        )
         return np.array([x, y, yaw]), ego
 
     def run_step(self, input_data: dict, timestamp: float):
@@ -219,8 +258,14 @@ class UniTeDCarlaAgent(AutonomousAgent):
         pose, ego = self.ego_state(input_data)
         if timestamp >= self.next_plan - 1e-6:
             images = np.stack([camera_image(np.asarray(input_data[name][1]), name) for name in CAMERAS])
-            frame = sensor_frame(f"{self.route_name}/{self.step:05d}", self.route_name, self.step, float(timestamp),
-                                 rig_cameras(images), ego)
+            frame = sensor_frame(
+                f"{self.route_name}/{self.step:05d}",
+                self.route_name,
+                self.step,
+                float(timestamp),
+                rig_cameras(images),
+                ego,
+            )
             self.follower.set_plan(self.planner.plan(frame), pose)
             self.next_plan, self.step = timestamp + FRAME_DT, self.step + 1
         return vehicle_control(self.follower.control(pose, float(ego.velocity[0])))

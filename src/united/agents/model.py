@@ -10,16 +10,30 @@ import numpy as np
 import torch
 
 from united.closedloop.controller import Plan
-from united.data.schema import (EGO_FUTURE_STEPS, PATH_POINTS, SPEED_STEPS, Agents, Cameras, EgoFuture, EgoState,
-                                Frame, MapData)
+from united.data.schema import (
+    EGO_FUTURE_STEPS,
+    PATH_POINTS,
+    SPEED_STEPS,
+    Agents,
+    Cameras,
+    EgoFuture,
+    EgoState,
+    Frame,
+    MapData,
+)
 from united.data.transforms import normalize_images, resize_images, resized_ego2img
 
 
 def sensor_frame(token: str, scene: str, index: int, timestamp: float, cameras: Cameras, ego: EgoState) -> Frame:
     """A Frame of what a benchmark's agent is given (sensors and ego state, no labels), checked field by field."""
-    nothing = EgoFuture(np.zeros((EGO_FUTURE_STEPS, 3), np.float32), np.zeros(EGO_FUTURE_STEPS, bool),
-                        np.zeros((PATH_POINTS, 2), np.float32), np.zeros(PATH_POINTS, bool),
-                        np.zeros(SPEED_STEPS, np.float32), np.zeros(SPEED_STEPS, bool))
+    nothing = EgoFuture(
+        np.zeros((EGO_FUTURE_STEPS, 3), np.float32),
+        np.zeros(EGO_FUTURE_STEPS, bool),
+        np.zeros((PATH_POINTS, 2), np.float32),
+        np.zeros(PATH_POINTS, bool),
+        np.zeros(SPEED_STEPS, np.float32),
+        np.zeros(SPEED_STEPS, bool),
+    )
     frame = Frame(token, scene, index, timestamp, cameras, ego, Agents.empty(), MapData(available=False), nothing)
     return frame.validate(source=scene)
 
@@ -41,7 +55,8 @@ def frame_batch(frame: Frame, image_hw: tuple[int, int], scene_start: bool) -> d
         "ego_status": torch.from_numpy(status)[None],
         "scene_start": torch.tensor([scene_start]),
         "image_hw": hw,
-        "token": [frame.token], "scene": [frame.scene],
+        "token": [frame.token],
+        "scene": [frame.scene],
     }
 
 
@@ -56,7 +71,7 @@ class ModelPlanner:
         self.reset()
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> "ModelPlanner":
+    def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> ModelPlanner:
         from united.utils.checkpoint import load_checkpoint
 
         system, cfg = load_checkpoint(path, map_location=device)

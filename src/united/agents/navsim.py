@@ -41,8 +41,9 @@ class SensorConfig:
     lidar_pc: bool | list[int]
 
     def get_sensors_at_iteration(self, iteration: int) -> list[str]:
-        return [name for name, use in asdict(self).items()
-                if use is True or (isinstance(use, list) and iteration in use)]
+        return [
+            name for name, use in asdict(self).items() if use is True or (isinstance(use, list) and iteration in use)
+        ]
 
 
 def sensor_config_class() -> type:
@@ -59,17 +60,24 @@ def navsim_cameras(cameras, where: str) -> Cameras:
     for name in CAMERAS:
         cam = getattr(cameras, name.lower())
         if cam.image is None or cam.intrinsics is None or cam.sensor2lidar_rotation is None:
-            raise ValueError(f"{where}: camera {name.lower()} has no image / calibration (the agent's SensorConfig "
-                             "asks for every camera of the frames it streams)")
+            raise ValueError(
+                f"{where}: camera {name.lower()} has no image / calibration (the agent's SensorConfig "
+                "asks for every camera of the frames it streams)"
+            )
         views.append(cam)
     sizes = {np.asarray(c.image).shape for c in views}
     if len(sizes) != 1 or len(next(iter(sizes))) != 3:
         raise ValueError(f"{where}: camera images must be (H, W, 3) of one size, got {sorted(sizes)}")
     images = np.stack([np.asarray(c.image, np.uint8) for c in views])
-    return Cameras(names=CAMERAS, intrinsics=np.stack([c.intrinsics for c in views]).astype(np.float32),
-                   cam2ego=np.stack([rigid(c.sensor2lidar_rotation, c.sensor2lidar_translation)
-                                     for c in views]).astype(np.float32),
-                   image_size=tuple(images.shape[1:3]), images=images)
+    return Cameras(
+        names=CAMERAS,
+        intrinsics=np.stack([c.intrinsics for c in views]).astype(np.float32),
+        cam2ego=np.stack([rigid(c.sensor2lidar_rotation, c.sensor2lidar_translation) for c in views]).astype(
+            np.float32
+        ),
+        image_size=tuple(images.shape[1:3]),
+        images=images,
+    )
 
 
 class UniTeDAgent(torch.nn.Module):
@@ -79,19 +87,31 @@ class UniTeDAgent(torch.nn.Module):
 
     requires_scene = False
 
-    def __init__(self, checkpoint_path: str | None = None, trajectory_sampling=None, device: str | None = None,
-                 history_frames: int = NUM_HISTORY - 1, planner: ModelPlanner | None = None) -> None:
+    def __init__(
+        self,
+        checkpoint_path: str | None = None,
+        trajectory_sampling=None,
+        device: str | None = None,
+        history_frames: int = NUM_HISTORY - 1,
+        planner: ModelPlanner | None = None,
+    ) -> None:
         super().__init__()
         _, sampling = trajectory_classes()
-        self._trajectory_sampling = trajectory_sampling or sampling(num_poses=EGO_FUTURE_STEPS,
-                                                                    interval_length=NAVSIM_INTERVAL)
-        if (self._trajectory_sampling.num_poses, self._trajectory_sampling.interval_length) != \
-                (EGO_FUTURE_STEPS, NAVSIM_INTERVAL):
-            raise ValueError(f"UniTeDAgent plans {EGO_FUTURE_STEPS} poses at {NAVSIM_INTERVAL} s; option "
-                             f"trajectory_sampling asks for {self._trajectory_sampling}")
+        self._trajectory_sampling = trajectory_sampling or sampling(
+            num_poses=EGO_FUTURE_STEPS, interval_length=NAVSIM_INTERVAL
+        )
+        if (self._trajectory_sampling.num_poses, self._trajectory_sampling.interval_length) != (
+            EGO_FUTURE_STEPS,
+            NAVSIM_INTERVAL,
+        ):
+            raise ValueError(
+                f"UniTeDAgent plans {EGO_FUTURE_STEPS} poses at {NAVSIM_INTERVAL} s; option "
+                f"trajectory_sampling asks for {self._trajectory_sampling}"
+            )
         if not 0 <= history_frames < NUM_HISTORY:
-            raise ValueError(f"UniTeDAgent: option history_frames must be in [0, {NUM_HISTORY - 1}], "
-                             f"got {history_frames}")
+            raise ValueError(
+                f"UniTeDAgent: option history_frames must be in [0, {NUM_HISTORY - 1}], got {history_frames}"
+            )
         if (checkpoint_path is None) == (planner is None):
             raise ValueError("UniTeDAgent needs exactly one of checkpoint_path or planner")
         self.checkpoint_path, self.history_frames, self.planner = checkpoint_path, history_frames, planner
@@ -104,8 +124,10 @@ class UniTeDAgent(torch.nn.Module):
         if self.planner is None:
             self.planner = ModelPlanner.from_checkpoint(self.checkpoint_path, self.device_name)
         if self.planner.decoupled:
-            raise ValueError(f"{self.checkpoint_path or 'planner'}: a Bench2Drive-flavour checkpoint (path + speed); "
-                             "NAVSIM needs the trajectory flavour (8 poses at 0.5 s)")
+            raise ValueError(
+                f"{self.checkpoint_path or 'planner'}: a Bench2Drive-flavour checkpoint (path + speed); "
+                "NAVSIM needs the trajectory flavour (8 poses at 0.5 s)"
+            )
 
     def get_sensor_config(self):
         """Every camera at the streamed input frames (the last ``history_frames + 1`` of 4), no lidar."""
@@ -116,17 +138,30 @@ class UniTeDAgent(torch.nn.Module):
         """Schema Frames of the streamed input frames; poses in the current frame, 0.5 s apart."""
         n = len(agent_input.ego_statuses)
         if n < self.history_frames + 1 or len(agent_input.cameras) != n:
-            raise ValueError(f"AgentInput: {n} ego statuses and {len(agent_input.cameras)} camera frames; the agent "
-                             f"streams {self.history_frames + 1}")
+            raise ValueError(
+                f"AgentInput: {n} ego statuses and {len(agent_input.cameras)} camera frames; the agent "
+                f"streams {self.history_frames + 1}"
+            )
         out = []
         for i in range(n - 1 - self.history_frames, n):
             status, where = agent_input.ego_statuses[i], f"AgentInput frame {i}"
             x, y, heading = np.asarray(status.ego_pose, np.float64)
-            ego = EgoState(pose_matrix(x, y, heading), np.asarray(status.ego_velocity, np.float32)[:2],
-                           np.asarray(status.ego_acceleration, np.float32)[:2],
-                           _command({"driving_command": status.driving_command}, where))
-            out.append(sensor_frame(f"input-{i}", "navsim-agent-input", i, (i - n + 1) * NAVSIM_INTERVAL,
-                                    navsim_cameras(agent_input.cameras[i], where), ego))
+            ego = EgoState(
+                pose_matrix(x, y, heading),
+                np.asarray(status.ego_velocity, np.float32)[:2],
+                np.asarray(status.ego_acceleration, np.float32)[:2],
+                _command({"driving_command": status.driving_command}, where),
+            )
+            out.append(
+                sensor_frame(
+                    f"input-{i}",
+                    "navsim-agent-input",
+                    i,
+                    (i - n + 1) * NAVSIM_INTERVAL,
+                    navsim_cameras(agent_input.cameras[i], where),
+                    ego,
+                )
+            )
         return out
 
     def compute_trajectory(self, agent_input):

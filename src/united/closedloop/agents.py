@@ -61,8 +61,10 @@ class ModelDriver:
 
 def build_driver(agent: str | None = None, ckpt_path: str | None = None, device: str = "cpu") -> Driver:
     if bool(agent) == bool(ckpt_path):
-        raise ValueError("united.drive needs exactly one of ckpt_path=PATH or agent=expert|constant_velocity|"
-                         f"stationary (got agent={agent!r}, ckpt_path={ckpt_path!r})")
+        raise ValueError(
+            "united.drive needs exactly one of ckpt_path=PATH or agent=expert|constant_velocity|"
+            f"stationary (got agent={agent!r}, ckpt_path={ckpt_path!r})"
+        )
     if ckpt_path:
         from united.agents.model import ModelPlanner
 

@@ -55,10 +55,16 @@ class PIDController:
     """team_code/pid_controller.py ``PIDController`` with its default constants, without the target-point
     override (module docstring). Its brake is on or off, which the VAD agent's post-processing keeps."""
 
-    def __init__(self, turn: tuple[float, float, float, int] = (0.75, 0.75, 0.3, 40),
-                 speed: tuple[float, float, float, int] = (5.0, 0.5, 1.0, 40), max_throttle: float = 0.75,
-                 brake_speed: float = 0.4, brake_ratio: float = 1.1, clip_delta: float = 0.25,
-                 aim_dist: float = 4.0) -> None:
+    def __init__(
+        self,
+        turn: tuple[float, float, float, int] = (0.75, 0.75, 0.3, 40),
+        speed: tuple[float, float, float, int] = (5.0, 0.5, 1.0, 40),
+        max_throttle: float = 0.75,
+        brake_speed: float = 0.4,
+        brake_ratio: float = 1.1,
+        clip_delta: float = 0.25,
+        aim_dist: float = 4.0,
+    ) -> None:
         self.turn_pid, self.speed_pid = PID(*turn), PID(*speed)
         self.max_throttle, self.brake_speed, self.brake_ratio = max_throttle, brake_speed, brake_ratio
         self.clip_delta, self.aim_dist = clip_delta, aim_dist

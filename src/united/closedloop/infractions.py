@@ -29,16 +29,27 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
+from united.closedloop.routes import Route
 from united.data.geometry import box_polygon_xy, wrap_angle
 from united.data.synthetic.roads import RED
 from united.data.synthetic.world import World
 from united.metrics.bench2drive import PENALTY
-from united.closedloop.routes import Route
 
 # statistics_manager.py RouteRecord: every PENALTY_NAME_DICT value, plus route_timeout
-INFRACTION_KEYS = ("collisions_layout", "collisions_pedestrian", "collisions_vehicle", "red_light", "stop_infraction",
-                   "outside_route_lanes", "min_speed_infractions", "yield_emergency_vehicle_infractions",
-                   "scenario_timeouts", "route_dev", "vehicle_blocked", "route_timeout")
+INFRACTION_KEYS = (
+    "collisions_layout",
+    "collisions_pedestrian",
+    "collisions_vehicle",
+    "red_light",
+    "stop_infraction",
+    "outside_route_lanes",
+    "min_speed_infractions",
+    "yield_emergency_vehicle_infractions",
+    "scenario_timeouts",
+    "route_dev",
+    "vehicle_blocked",
+    "route_timeout",
+)
 COLLISION_KEY = {"vehicle": "collisions_vehicle", "pedestrian": "collisions_pedestrian", "static": "collisions_layout"}
 
 
@@ -53,7 +64,7 @@ class EgoSample:
     box: np.ndarray  # (7,) world
 
     @classmethod
-    def of(cls, world: World) -> "EgoSample":
+    def of(cls, world: World) -> EgoSample:
         box = world.ego_box()
         return cls(float(world.time), box[:2].copy(), float(box[6]), float(world.ego_v), box)
 
@@ -94,8 +105,10 @@ class RouteCompletion:
             return
         self.index = _passed(self.route, self.index, self.WINDOWS_SIZE, ego.location)
         self.value = round(float(self.percent[self.index]), 2)
-        if self.value > self.PERCENTAGE_THRESHOLD and \
-                np.linalg.norm(ego.location - self.route.points[-1]) < self.DISTANCE_THRESHOLD:
+        if (
+            self.value > self.PERCENTAGE_THRESHOLD
+            and np.linalg.norm(ego.location - self.route.points[-1]) < self.DISTANCE_THRESHOLD
+        ):
             self.value, self.success = 100.0, True
 
 
@@ -162,11 +175,21 @@ class Collisions:
     def obstacles(world: World) -> tuple[np.ndarray, np.ndarray, list[str]]:
         """ids (N,), world boxes (N, 7) and kinds of everything but the ego."""
         fleet = world.fleet
-        ids = [*fleet.track_ids[1:].tolist(), *(p.track_id for p in world.pedestrians),
-               *(s.track_id for s in world.statics)]
-        boxes = np.concatenate([fleet.boxes()[1:], np.array([p.box() for p in world.pedestrians]).reshape(-1, 7),
-                                np.array([s.box() for s in world.statics]).reshape(-1, 7)])
-        kinds = ["vehicle"] * (len(fleet) - 1) + ["pedestrian"] * len(world.pedestrians) + ["static"] * len(world.statics)
+        ids = [
+            *fleet.track_ids[1:].tolist(),
+            *(p.track_id for p in world.pedestrians),
+            *(s.track_id for s in world.statics),
+        ]
+        boxes = np.concatenate(
+            [
+                fleet.boxes()[1:],
+                np.array([p.box() for p in world.pedestrians]).reshape(-1, 7),
+                np.array([s.box() for s in world.statics]).reshape(-1, 7),
+            ]
+        )
+        kinds = (
+            ["vehicle"] * (len(fleet) - 1) + ["pedestrian"] * len(world.pedestrians) + ["static"] * len(world.statics)
+        )
         return np.asarray(ids, np.int64), boxes, kinds
 
     def update(self, ego: EgoSample, ids: np.ndarray, boxes: np.ndarray, kinds: list[str]) -> list[Event]:
@@ -185,15 +208,25 @@ class Collisions:
                 continue
             self.last_id, self.last_time, self.last_location = int(ids[i]), ego.time, ego.location.copy()
             kind = kinds[i]
-            events.append(Event(COLLISION_KEY[kind], f"Agent collided against object with type={kind} and id="
-                                f"{int(ids[i])} at {_loc(ego.location)}", ego.time, ego.location))
+            events.append(
+                Event(
+                    COLLISION_KEY[kind],
+                    f"Agent collided against object with type={kind} and id={int(ids[i])} at {_loc(ego.location)}",
+                    ego.time,
+                    ego.location,
+                )
+            )
         return events
 
 
 def _segments_cross(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N,) whether segment p-q (2,) meets each segment a-b (N, 2) (collinear touching counts)."""
+
     def orient(u, v, w):
-        return np.sign((v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0]))
+        return np.sign(
+            (v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0])
+        )
+
     o1, o2 = orient(p, q, a), orient(p, q, b)
     o3, o4 = orient(a, b, p), orient(a, b, q)
     return (o1 != o2) & (o3 != o4) | ((o1 == 0) & (o2 == 0))
@@ -210,8 +243,11 @@ class RedLights:
         start = np.array([lane.points[0] for lane in signalled]).reshape(-1, 2)
         d = np.array([lane.points[1] - lane.points[0] for lane in signalled]).reshape(-1, 2)
         self.direction = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-        half = 0.6 * np.array([lane.width for lane in signalled])[:, None] * np.stack(
-            [-self.direction[:, 1], self.direction[:, 0]], -1)
+        half = (
+            0.6
+            * np.array([lane.width for lane in signalled])[:, None]
+            * np.stack([-self.direction[:, 1], self.direction[:, 0]], -1)
+        )
         self.centre, self.left, self.right = start, start + half, start - half
         self.last_light = None
 
@@ -221,15 +257,23 @@ class RedLights:
         fwd = ego.forward
         tail_close, tail_far = ego.location - 0.8 * half_length * fwd, ego.location - (half_length + 1.0) * fwd
         red = np.array([self.net.arm_state(j, arm, ego.time) == RED for j, arm in self.keys])
-        candidate = red & (np.linalg.norm(self.centre - ego.location, axis=1) <= self.DISTANCE_LIGHT) & \
-            ((self.direction @ fwd) > 0) & np.array([k != self.last_light for k in self.keys])
+        candidate = (
+            red
+            & (np.linalg.norm(self.centre - ego.location, axis=1) <= self.DISTANCE_LIGHT)
+            & ((self.direction @ fwd) > 0)
+            & np.array([k != self.last_light for k in self.keys])
+        )
         crossing = np.flatnonzero(candidate & _segments_cross(tail_close, tail_far, self.left, self.right))
         if not len(crossing):
             return None
         self.last_light = self.keys[int(crossing[0])]
         j, arm = self.last_light
-        return Event("red_light", f"Agent ran a red light {j}_{arm} at {_loc(self.centre[crossing[0]])}", ego.time,
-                     self.centre[crossing[0]].copy())
+        return Event(
+            "red_light",
+            f"Agent ran a red light {j}_{arm} at {_loc(self.centre[crossing[0]])}",
+            ego.time,
+            self.centre[crossing[0]].copy(),
+        )
 
 
 class OutsideRouteLanes:
@@ -272,8 +316,10 @@ class OutsideRouteLanes:
         return 100 * self.wrong / self.total if self.total else 0.0
 
     def message(self) -> str:
-        return (f"Agent went outside its route lanes for about {round(self.wrong, 3)} meters "
-                f"({round(self.percentage, 2)}% of the completed route)")
+        return (
+            f"Agent went outside its route lanes for about {round(self.wrong, 3)} meters "
+            f"({round(self.percentage, 2)}% of the completed route)"
+        )
 
 
 @dataclass
@@ -304,8 +350,10 @@ class RouteMonitor:
         self.outside.update(ego)
         self.completion.update(ego)
         self.timeout.update(ego)
-        for criterion, failure in ((self.in_route, "Agent deviated from the route"),
-                                   (self.blocked, "Agent got blocked")):
+        for criterion, failure in (
+            (self.in_route, "Agent deviated from the route"),
+            (self.blocked, "Agent got blocked"),
+        ):
             event = criterion.update(ego)
             if event:
                 new.append(event)
@@ -315,8 +363,9 @@ class RouteMonitor:
         self.events += new
         return new
 
-    def record(self, route_id: str, scenario: str, duration_game: float, duration_system: float,
-               save_name: str = "") -> dict:
+    def record(
+        self, route_id: str, scenario: str, duration_game: float, duration_system: float, save_name: str = ""
+    ) -> dict:
         """statistics_manager.py ``RouteRecord.to_json`` of the finished route."""
         infractions = {key: [] for key in INFRACTION_KEYS}
         for event in self.events:
@@ -329,11 +378,29 @@ class RouteMonitor:
             penalty *= 1 - self.outside.percentage / 100
         score_route = self.completion.value
         n = sum(len(v) for v in infractions.values())
-        status = ("Completed" if n else "Perfect") if score_route >= 100 else \
-            "Failed" + (f" - {self.failure}" if self.failure else "")
-        return {"index": -1, "route_id": route_id, "scenario_name": scenario, "weather_id": 0, "save_name": save_name,
-                "town_name": "synthetic", "status": status, "num_infractions": n, "infractions": infractions,
-                "scores": {"score_route": round(score_route, 6), "score_penalty": round(penalty, 6),
-                           "score_composed": round(max(score_route * penalty, 0.0), 6)},
-                "meta": {"route_length": round(self.route.length, 3), "duration_game": round(duration_game, 3),
-                         "duration_system": round(duration_system, 3)}}
+        status = (
+            ("Completed" if n else "Perfect")
+            if score_route >= 100
+            else "Failed" + (f" - {self.failure}" if self.failure else "")
+        )
+        return {
+            "index": -1,
+            "route_id": route_id,
+            "scenario_name": scenario,
+            "weather_id": 0,
+            "save_name": save_name,
+            "town_name": "synthetic",
+            "status": status,
+            "num_infractions": n,
+            "infractions": infractions,
+            "scores": {
+                "score_route": round(score_route, 6),
+                "score_penalty": round(penalty, 6),
+                "score_composed": round(max(score_route * penalty, 0.0), 6),
+            },
+            "meta": {
+                "route_length": round(self.route.length, 3),
+                "duration_game": round(duration_game, 3),
+                "duration_system": round(duration_system, 3),
+            },
+        }

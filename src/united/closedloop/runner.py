@@ -56,8 +56,11 @@ def drive_route(spec: RouteSpec, driver: Driver, settings: DriveSettings) -> dic
     monitor = RouteMonitor(world, route, settings.min_timeout)
     cameras = rig_cameras(settings.rig, tuple(settings.image_size))
     video = RouteVideo(world, route) if settings.video_dir else None
-    renderer = SceneRenderer(world.network, cameras, seed=scene_seeds(spec.dataset_seed, spec.index)[1]) \
-        if driver.needs_images or video else None
+    renderer = (
+        SceneRenderer(world.network, cameras, seed=scene_seeds(spec.dataset_seed, spec.index)[1])
+        if driver.needs_images or video
+        else None
+    )
     truth, follower, start = SceneGroundTruth(world, [], spec.scene), PlanFollower(), world.time
     driver.reset()
     step, plan, plan_pose = 0, None, world.ego_pose
@@ -74,8 +77,9 @@ def drive_route(spec: RouteSpec, driver: Driver, settings: DriveSettings) -> dic
         world.step(None if plan is None else follower.command(world.ego_pose, world.ego_v))
         monitor.update()
         step += 1
-    record = monitor.record(spec.route_id, spec.scene, world.time - start, time.perf_counter() - wall,
-                            save_name=driver.name)
+    record = monitor.record(
+        spec.route_id, spec.scene, world.time - start, time.perf_counter() - wall, save_name=driver.name
+    )
     if video:
         video.save(Path(settings.video_dir) / f"{spec.route_id}.gif")
     return record
@@ -95,12 +99,20 @@ def _drive_job(job: tuple[RouteSpec, DriveSettings]) -> dict:
     return drive_route(job[0], _WORKER["driver"], job[1])
 
 
-def drive_routes(specs: list[RouteSpec], settings: DriveSettings, agent: str | None = None,
-                 ckpt_path: str | None = None, device: str = "cpu", workers: int = 1,
-                 video_routes: int | None = None) -> list[dict]:
+def drive_routes(
+    specs: list[RouteSpec],
+    settings: DriveSettings,
+    agent: str | None = None,
+    ckpt_path: str | None = None,
+    device: str = "cpu",
+    workers: int = 1,
+    video_routes: int | None = None,
+) -> list[dict]:
     """Records of every route in route order; GIFs for the first ``video_routes`` (all when None)."""
-    jobs = [(s, settings if video_routes is None or i < video_routes else replace(settings, video_dir=None))
-            for i, s in enumerate(specs)]
+    jobs = [
+        (s, settings if video_routes is None or i < video_routes else replace(settings, video_dir=None))
+        for i, s in enumerate(specs)
+    ]
     name = agent or Path(str(ckpt_path)).name
     with tqdm(total=len(jobs), desc=f"closed loop [{name}]", unit="route") as bar:
         if workers > 1:
@@ -123,24 +135,43 @@ def drive_routes(specs: list[RouteSpec], settings: DriveSettings, agent: str | N
 def leaderboard_json(records: list[dict], sensors: list[str] | None = None) -> dict:
     """statistics_manager.py ``Results.to_json``: the records, their global record and progress."""
     n = len(records)
-    mean = {k: round(sum(r["scores"][k] for r in records) / n, 6)
-            for k in ("score_composed", "score_route", "score_penalty")}
+    mean = {
+        k: round(sum(r["scores"][k] for r in records) / n, 6)
+        for k in ("score_composed", "score_route", "score_penalty")
+    }
     km = max(sum(r["meta"]["route_length"] / 1000 * r["scores"]["score_route"] / 100 for r in records), 0.001)
-    infractions = {k: round(sum(len(r["infractions"][k]) for r in records) / km, 3)
-                   for k in INFRACTION_KEYS if k != "outside_route_lanes"}
+    infractions = {
+        k: round(sum(len(r["infractions"][k]) for r in records) / km, 3)
+        for k in INFRACTION_KEYS
+        if k != "outside_route_lanes"
+    }
     infractions["outside_route_lanes"] = round(sum(_outside_metres(r) for r in records) / 1000, 3)
     failed = [(r["route_id"], r["index"], r["status"]) for r in records if "Failed" in r["status"]]
     status = "Failed" if failed else "Completed" if any(r["status"] == "Completed" for r in records) else "Perfect"
-    global_record = {"index": -1, "route_id": -1, "status": status, "infractions": infractions,
-                     "scores_mean": mean,
-                     "scores_std_dev": {k: round(float(np.std([r["scores"][k] for r in records], ddof=1)), 3)
-                                        if n > 1 else 0 for k in mean},
-                     "meta": {"total_length": sum(r["meta"]["route_length"] for r in records),
-                              "duration_game": sum(r["meta"]["duration_game"] for r in records),
-                              "duration_system": sum(r["meta"]["duration_system"] for r in records),
-                              "exceptions": failed}}
-    return {"_checkpoint": {"global_record": global_record, "progress": [n, n], "records": records},
-            "entry_status": "Finished", "eligible": True, "sensors": sensors or [], "values": [], "labels": []}
+    global_record = {
+        "index": -1,
+        "route_id": -1,
+        "status": status,
+        "infractions": infractions,
+        "scores_mean": mean,
+        "scores_std_dev": {
+            k: round(float(np.std([r["scores"][k] for r in records], ddof=1)), 3) if n > 1 else 0 for k in mean
+        },
+        "meta": {
+            "total_length": sum(r["meta"]["route_length"] for r in records),
+            "duration_game": sum(r["meta"]["duration_game"] for r in records),
+            "duration_system": sum(r["meta"]["duration_system"] for r in records),
+            "exceptions": failed,
+        },
+    }
+    return {
+        "_checkpoint": {"global_record": global_record, "progress": [n, n], "records": records},
+        "entry_status": "Finished",
+        "eligible": True,
+        "sensors": sensors or [],
+        "values": [],
+        "labels": [],
+    }
 
 
 def _outside_metres(record: dict) -> float:
@@ -153,9 +184,13 @@ def summary(records: list[dict]) -> dict[str, float]:
     """DS, SR (united.metrics.bench2drive over these routes), mean route completion and infraction penalty,
     and the number of events of each infraction type over all routes."""
     scores = bench2drive_scores(records, n_routes=len(records))
-    out = {"DS": scores["DS"], "SR": scores["SR"],
-           "RC": float(np.mean([r["scores"]["score_route"] for r in records])),
-           "IS": float(np.mean([r["scores"]["score_penalty"] for r in records])), "routes": float(len(records))}
+    out = {
+        "DS": scores["DS"],
+        "SR": scores["SR"],
+        "RC": float(np.mean([r["scores"]["score_route"] for r in records])),
+        "IS": float(np.mean([r["scores"]["score_penalty"] for r in records])),
+        "routes": float(len(records)),
+    }
     out.update({f"infractions/{k}": float(sum(len(r["infractions"][k]) for r in records)) for k in INFRACTION_KEYS})
     return out
 

@@ -16,9 +16,16 @@ from united.data.geometry import box_polygon_xy
 from united.data.synthetic.world import World
 
 BEV_PX, BEV_RANGE = 192, 40.0  # pixels, metres from the ego to the panel's edge
-LANE, ROUTE, EGO, PLAN, VEHICLE, WALKER, STATIC, EVENT = ((90, 90, 90), (60, 110, 200), (40, 200, 70),
-                                                          (230, 40, 200), (235, 140, 30), (240, 230, 60),
-                                                          (150, 150, 150), (255, 40, 40))
+LANE, ROUTE, EGO, PLAN, VEHICLE, WALKER, STATIC, EVENT = (
+    (90, 90, 90),
+    (60, 110, 200),
+    (40, 200, 70),
+    (230, 40, 200),
+    (235, 140, 30),
+    (240, 230, 60),
+    (150, 150, 150),
+    (255, 40, 40),
+)
 
 
 class RouteVideo:
@@ -38,8 +45,12 @@ class RouteVideo:
         cv2.polylines(img, [self._px(p, pose) for p in self.lanes], False, LANE, 1)
         cv2.polylines(img, [self._px(self.route.points, pose)], False, ROUTE, 2)
         fleet = world.fleet
-        layers = [(fleet.boxes()[1:], VEHICLE), (np.array([p.box() for p in world.pedestrians]).reshape(-1, 7), WALKER),
-                  (np.array([s.box() for s in world.statics]).reshape(-1, 7), STATIC), (world.ego_box()[None], EGO)]
+        layers = [
+            (fleet.boxes()[1:], VEHICLE),
+            (np.array([p.box() for p in world.pedestrians]).reshape(-1, 7), WALKER),
+            (np.array([s.box() for s in world.statics]).reshape(-1, 7), STATIC),
+            (world.ego_box()[None], EGO),
+        ]
         for boxes, colour in layers:
             if len(boxes):
                 cv2.fillPoly(img, [self._px(c, pose) for c in box_polygon_xy(boxes)], colour)
@@ -50,8 +61,15 @@ class RouteVideo:
             cv2.drawMarker(img, (int(x), int(y)), EVENT, cv2.MARKER_TILTED_CROSS, 14, 2)
         return img
 
-    def add(self, images: np.ndarray | None, world: World, plan: Plan | None, plan_pose: np.ndarray,
-            events: list[Event], completion: float) -> None:
+    def add(
+        self,
+        images: np.ndarray | None,
+        world: World,
+        plan: Plan | None,
+        plan_pose: np.ndarray,
+        events: list[Event],
+        completion: float,
+    ) -> None:
         self.plan_pose = plan_pose
         bev = self._bev(world, plan, events)
         text = f"t={world.time:5.1f}s v={world.ego_v:4.1f}m/s RC={completion:5.1f}% inf={len(events)}"
@@ -63,12 +81,12 @@ class RouteVideo:
         cols = (v + 1) // 2
         grid = np.zeros((2 * h, cols * w, 3), np.uint8)
         for i, im in enumerate(images):
-            grid[(i // cols) * h:(i // cols + 1) * h, (i % cols) * w:(i % cols + 1) * w] = im
+            grid[(i // cols) * h : (i // cols + 1) * h, (i % cols) * w : (i % cols + 1) * w] = im
         grid = cv2.resize(grid, None, fx=self.scale, fy=self.scale, interpolation=cv2.INTER_NEAREST)
         height = max(grid.shape[0], BEV_PX)
         canvas = np.zeros((height, grid.shape[1] + BEV_PX, 3), np.uint8)
-        canvas[:grid.shape[0], :grid.shape[1]] = grid
-        canvas[:BEV_PX, grid.shape[1]:] = bev
+        canvas[: grid.shape[0], : grid.shape[1]] = grid
+        canvas[:BEV_PX, grid.shape[1] :] = bev
         self.frames.append(canvas)
 
     def save(self, path: str | Path, frame_ms: int = 500) -> Path:

@@ -33,8 +33,20 @@ import numpy as np
 
 from united.data.geometry import rotate_vectors, transform_boxes, transform_points, wrap_angle
 from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Agents, Cameras, Command, EgoState, Frame, MapData
-from united.data.sources import (DEFAULT_BEV_RANGE, DataError, SkipCounter, SkippingSource, TrackFrame,
-                                 agent_futures, crop_lines, ego_future, jpeg_hw, read_image, require, warn_once)
+from united.data.sources import (
+    DEFAULT_BEV_RANGE,
+    DataError,
+    SkipCounter,
+    SkippingSource,
+    TrackFrame,
+    agent_futures,
+    crop_lines,
+    ego_future,
+    jpeg_hw,
+    read_image,
+    require,
+    warn_once,
+)
 
 RAW_HZ, SAMPLE_INTERVAL = 10, 5
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
@@ -42,11 +54,24 @@ CLIP_NAME = re.compile(r"^(?P<scenario>[A-Za-z0-9]+)_(?P<town>Town\w+?)_Route(?P
 L = np.diag([1.0, -1.0, 1.0, 1.0])
 CV_TO_UE4 = np.array([[0.0, 0, 1, 0], [1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
 # CARLA RoadOption -> Command: lane follow counts as straight, lane changes as their side.
-ROAD_OPTION = {-1: Command.UNKNOWN, 1: Command.LEFT, 2: Command.RIGHT, 3: Command.STRAIGHT, 4: Command.STRAIGHT,
-               5: Command.LEFT, 6: Command.RIGHT}
+ROAD_OPTION = {
+    -1: Command.UNKNOWN,
+    1: Command.LEFT,
+    2: Command.RIGHT,
+    3: Command.STRAIGHT,
+    4: Command.STRAIGHT,
+    5: Command.LEFT,
+    6: Command.RIGHT,
+}
 # Driving vehicles: ``base_type`` -> AGENT_CLASSES (vans are cars as in nuScenes).
-VEHICLE_CLASS = {"car": "car", "van": "car", "truck": "truck", "bus": "bus", "motorcycle": "motorcycle",
-                 "bicycle": "bicycle"}
+VEHICLE_CLASS = {
+    "car": "car",
+    "van": "car",
+    "truck": "truck",
+    "bus": "bus",
+    "motorcycle": "motorcycle",
+    "bicycle": "bicycle",
+}
 # Parked vehicles (``state: static``) carry no base_type; their ``type_id`` is the mesh path, kept by the collector
 # when it names one of these folders (``get_actor_filter_vehicle``); checked in this order ("Car" is also in
 # "Carla", so the path is read after "/Game/Carla/").
@@ -89,8 +114,10 @@ def agent_class(box: dict, where: str) -> str | None:
         return "traffic_cone"
     if kind == "traffic_sign" and type_id.startswith(NOT_AGENTS):
         return None
-    raise DataError(f"{where}: box id {box.get('id')} has unknown class '{kind}' / base_type "
-                    f"'{box.get('base_type')}' (type_id '{type_id}')")
+    raise DataError(
+        f"{where}: box id {box.get('id')} has unknown class '{kind}' / base_type "
+        f"'{box.get('base_type')}' (type_id '{type_id}')"
+    )
 
 
 class Bench2DriveSource(SkippingSource):
@@ -101,8 +128,15 @@ class Bench2DriveSource(SkippingSource):
 
     name = "bench2drive"
 
-    def __init__(self, root: str, split_file: str | None = None, maps_root: str | None = None,
-                 bev_range=DEFAULT_BEV_RANGE, min_frames: int = 4, skip_bad_frames: bool = False):
+    def __init__(
+        self,
+        root: str,
+        split_file: str | None = None,
+        maps_root: str | None = None,
+        bev_range=DEFAULT_BEV_RANGE,
+        min_frames: int = 4,
+        skip_bad_frames: bool = False,
+    ):
         self.root = Path(root)
         self.split_file, self.maps_root = split_file, maps_root
         self.bev_range, self.min_frames = tuple(bev_range), min_frames
@@ -113,8 +147,11 @@ class Bench2DriveSource(SkippingSource):
 
     # ------------------------------------------------------------ FrameSource
     def scenes(self, split: str) -> list[str]:
-        folders = {p.name: p for p in sorted([*self.root.glob("*"), *self.root.glob("v1/*")])
-                   if p.is_dir() and CLIP_NAME.match(p.name)}
+        folders = {
+            p.name: p
+            for p in sorted([*self.root.glob("*"), *self.root.glob("v1/*")])
+            if p.is_dir() and CLIP_NAME.match(p.name)
+        }
         if self.split_file:
             if not Path(self.split_file).is_file():
                 raise DataError(f"{self.split_file}: split file not found (option split_file)")
@@ -146,13 +183,23 @@ class Bench2DriveSource(SkippingSource):
         anno = self._anno(scene, raws[index])
         ego2globals = np.stack([self._ego2global(scene, r) for r in raws])
         e2g = ego2globals[index]
-        ego = EgoState(e2g, np.array([anno["speed"] or 0.0, 0.0], np.float32),
-                       np.array([anno["acceleration"][0], -anno["acceleration"][1]], np.float32),
-                       self._command(anno, scene, raws[index]))
-        frame = Frame(token=f"{scene}/{raws[index]:05d}", scene=scene, index=index,
-                      timestamp=raws[index] / RAW_HZ, cameras=self._cameras(scene, raws[index], anno, with_images),
-                      ego=ego, agents=self._agents(scene, raws, index, ego2globals), map=self._map(scene, e2g),
-                      ego_future=ego_future(ego2globals, index))
+        ego = EgoState(
+            e2g,
+            np.array([anno["speed"] or 0.0, 0.0], np.float32),
+            np.array([anno["acceleration"][0], -anno["acceleration"][1]], np.float32),
+            self._command(anno, scene, raws[index]),
+        )
+        frame = Frame(
+            token=f"{scene}/{raws[index]:05d}",
+            scene=scene,
+            index=index,
+            timestamp=raws[index] / RAW_HZ,
+            cameras=self._cameras(scene, raws[index], anno, with_images),
+            ego=ego,
+            agents=self._agents(scene, raws, index, ego2globals),
+            map=self._map(scene, e2g),
+            ego_future=ego_future(ego2globals, index),
+        )
         return frame.validate(source=str(self._anno_path(scene, raws[index])))
 
     # ------------------------------------------------------------ reading
@@ -160,8 +207,10 @@ class Bench2DriveSource(SkippingSource):
         raw = sorted(int(p.name[:5]) for p in (folder / "anno").glob("*.json.gz"))
         kept = raw[::SAMPLE_INTERVAL]
         if len(kept) < self.min_frames:
-            raise DataError(f"{folder}: clip has {len(kept)} frames at 2 Hz, shorter than the history window "
-                            f"({self.min_frames} frames, option min_frames)")
+            raise DataError(
+                f"{folder}: clip has {len(kept)} frames at 2 Hz, shorter than the history window "
+                f"({self.min_frames} frames, option min_frames)"
+            )
         self._clips[name], self._frames[name] = folder, kept
         for r in kept:  # validate keys, the ego pose and class names up front
             self._ego2global(name, r)
@@ -193,8 +242,10 @@ class Bench2DriveSource(SkippingSource):
 
     def _command(self, anno: dict, scene: str, raw: int) -> Command:
         if anno["command_near"] not in ROAD_OPTION:
-            raise DataError(f"{self._anno_path(scene, raw)}: field 'command_near' = {anno['command_near']} "
-                            "is not a CARLA RoadOption")
+            raise DataError(
+                f"{self._anno_path(scene, raw)}: field 'command_near' = {anno['command_near']} "
+                "is not a CARLA RoadOption"
+            )
         return ROAD_OPTION[anno["command_near"]]
 
     def _cameras(self, scene: str, raw: int, anno: dict, with_images: bool) -> Cameras:
@@ -204,12 +255,21 @@ class Bench2DriveSource(SkippingSource):
                 raise DataError(f"{self._anno_path(scene, raw)}: missing field 'sensors.{c}'")
             cams.append(anno["sensors"][c])
         paths = tuple(str(self._clips[scene] / "camera" / f"rgb_{c[4:].lower()}" / f"{raw:05d}.jpg") for c in CAMERAS)
-        images = np.stack([read_image(p, f"camera/rgb_{c[4:].lower()}") for p, c in zip(paths, CAMERAS)]) \
-            if with_images else None
+        images = (
+            np.stack([read_image(p, f"camera/rgb_{c[4:].lower()}") for p, c in zip(paths, CAMERAS)])
+            if with_images
+            else None
+        )
         size = images.shape[1:3] if images is not None else jpeg_hw(paths[0])
         cam2ego = np.stack([camera_to_ego(c["cam2ego"]) for c in cams])
-        return Cameras(CAMERAS, np.stack([np.asarray(c["intrinsic"], np.float32) for c in cams]),
-                       cam2ego.astype(np.float32), tuple(int(s) for s in size), images, paths)
+        return Cameras(
+            CAMERAS,
+            np.stack([np.asarray(c["intrinsic"], np.float32) for c in cams]),
+            cam2ego.astype(np.float32),
+            tuple(int(s) for s in size),
+            images,
+            paths,
+        )
 
     @functools.lru_cache(maxsize=64)
     def _global_boxes(self, scene: str, raw: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
@@ -229,8 +289,13 @@ class Bench2DriveSource(SkippingSource):
             labels.append(AGENT_CLASSES.index(name))
             ids.append(int(b["id"]))
             walker.append(b["class"] == "walker")
-        return (np.asarray(rows, np.float64).reshape(-1, 7), np.asarray(speed, np.float64),
-                np.asarray(labels, np.int64), np.asarray(ids, np.int64), walker)
+        return (
+            np.asarray(rows, np.float64).reshape(-1, 7),
+            np.asarray(speed, np.float64),
+            np.asarray(labels, np.int64),
+            np.asarray(ids, np.int64),
+            walker,
+        )
 
     def _walker_speed(self, scene: str, raw: int, boxes: np.ndarray, ids: np.ndarray, walker: list) -> np.ndarray:
         """(N,) walker speeds: displacement from the previous raw frame x 10 Hz (0 where unseen there), as the
@@ -253,11 +318,19 @@ class Bench2DriveSource(SkippingSource):
         vel = speed[:, None] * np.stack([np.cos(boxes[:, 6]), np.sin(boxes[:, 6])], 1)
         g2e = np.linalg.inv(ego2globals[index])
         # futures by the full 3-D pose, as the converter's world2lidar @ npc2world: centres moved here, not at z = 0
-        later = [TrackFrame(i, transform_points(b[:, :3], g2e)[:, :2])
-                 for b, _, _, i, _ in (self._global_boxes(scene, r) for r in raws[index + 1:])]
+        later = [
+            TrackFrame(i, transform_points(b[:, :3], g2e)[:, :2])
+            for b, _, _, i, _ in (self._global_boxes(scene, r) for r in raws[index + 1 :])
+        ]
         fut, valid = agent_futures(ids, later, np.eye(4))
-        return Agents(transform_boxes(boxes, g2e).astype(np.float32), rotate_vectors(vel, g2e).astype(np.float32),
-                      labels, ids, fut, valid)
+        return Agents(
+            transform_boxes(boxes, g2e).astype(np.float32),
+            rotate_vectors(vel, g2e).astype(np.float32),
+            labels,
+            ids,
+            fut,
+            valid,
+        )
 
     def _map(self, scene: str, ego2global: np.ndarray) -> MapData:
         town = CLIP_NAME.match(scene)["town"]
@@ -265,8 +338,10 @@ class Bench2DriveSource(SkippingSource):
             path = Path(self.maps_root, f"{town}.npz") if self.maps_root else None
             self._maps[town] = load_town_map(path) if path and path.is_file() else None
             if self._maps[town] is None:
-                warn_once(f"b2d-no-map-{town}", f"Bench2Drive: no map file for {town} (option maps_root, "
-                          f"<Town>.npz): map task disabled")
+                warn_once(
+                    f"b2d-no-map-{town}",
+                    f"Bench2Drive: no map file for {town} (option maps_root, <Town>.npz): map task disabled",
+                )
         if self._maps[town] is None:
             return MapData(available=False)
         lines = [pl for cls in MAP_CLASSES for pl in self._maps[town][cls]]
@@ -301,4 +376,3 @@ def load_town_map(path: Path) -> dict[str, list[np.ndarray]]:
             pts, off = z[f"{cls}_points"] * [1.0, -1.0], z[f"{cls}_offsets"]
             out[cls] = [pts[a:b] for a, b in zip(off[:-1], off[1:])]
     return out
-

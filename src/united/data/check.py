@@ -66,14 +66,16 @@ class Summary:
 
     def text(self) -> str:
         n = max(self.frames, 1)
-        speeds = (f"{min(self.speed_range):.1f}-{max(self.speed_range):.1f} m/s" if self.speed_range else "none")
+        speeds = f"{min(self.speed_range):.1f}-{max(self.speed_range):.1f} m/s" if self.speed_range else "none"
         rows = [
             f"source {self.source}, split '{self.split}'",
             f"frames: {self.frames} loaded from {len(self.scenes)} scenes, {len(self.bad)} bad",
             *(f"  bad: {msg}" for msg in self.bad[:5]),
             "classes: " + (", ".join(f"{c} {self.classes[c]}" for c in AGENT_CLASSES if self.classes[c]) or "none"),
-            f"map: {self.with_map}/{self.frames} frames; lines " + ", ".join(f"{c} {self.lines[c]}" for c in MAP_CLASSES)
-            + "; polygons " + (", ".join(f"{k} {v}" for k, v in sorted(self.polygons.items())) or "none"),
+            f"map: {self.with_map}/{self.frames} frames; lines "
+            + ", ".join(f"{c} {self.lines[c]}" for c in MAP_CLASSES)
+            + "; polygons "
+            + (", ".join(f"{k} {v}" for k, v in sorted(self.polygons.items())) or "none"),
             f"route: {self.with_route}/{self.frames} frames with a route centreline"
             + (f", mean length {np.mean(self.route_lengths):.0f} m" if self.route_lengths else "")
             + f", {self.route_roadblocks / n:.1f} route roadblocks per frame",
@@ -93,8 +95,9 @@ def load_source(overrides: list[str]):
     return datamodule._build_source(), dict(datamodule.splits)
 
 
-def check(overrides: list[str], frames: int = 16, split: str | None = None, out: str | None = "data_check.png"
-          ) -> Summary:
+def check(
+    overrides: list[str], frames: int = 16, split: str | None = None, out: str | None = "data_check.png"
+) -> Summary:
     source, splits = load_source(overrides)
     split = split or splits["test"]
     summary = Summary(getattr(source, "root", source.name), split)

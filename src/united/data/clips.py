@@ -32,12 +32,21 @@ class ClipDataset(Dataset):
     still given) for passes that only need targets. ``augment`` turns on the photometric jitter (train only).
     ``bev_range`` / ``perception_range`` are (x_min, x_max, y_min, y_max) in metres in the ego frame."""
 
-    def __init__(self, source: FrameSource, split: str, n_hist: int = 3, n_future: int = 8,
-                 image_hw: tuple[int, int] | None = None,
-                 bev_range: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0),
-                 perception_range: tuple[float, float, float, float] = (-50.0, 50.0, -50.0, 50.0),
-                 max_agents: int = 64, max_map: int = 64, with_images: bool = True, augment: bool = False,
-                 seed: int = 0):
+    def __init__(
+        self,
+        source: FrameSource,
+        split: str,
+        n_hist: int = 3,
+        n_future: int = 8,
+        image_hw: tuple[int, int] | None = None,
+        bev_range: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0),
+        perception_range: tuple[float, float, float, float] = (-50.0, 50.0, -50.0, 50.0),
+        max_agents: int = 64,
+        max_map: int = 64,
+        with_images: bool = True,
+        augment: bool = False,
+        seed: int = 0,
+    ):
         if n_hist < 0 or n_future < 0:
             raise ValueError(f"n_hist and n_future must be >= 0, got n_hist={n_hist}, n_future={n_future}")
         self.source, self.split, self.n_hist, self.n_future = source, split, n_hist, n_future
@@ -65,11 +74,20 @@ class ClipDataset(Dataset):
             lengths.append((scene, n - self.n_future - self.n_hist))
         where = f"source {source_root(self.source)!r}, split {self.split!r}"
         if short:
-            log.warning("%s: skipped %d of %d scenes shorter than the window (n_hist=%d + 1 + n_future=%d = %d "
-                        "frames)", where, len(short), len(scenes), self.n_hist, self.n_future, self.window_length)
+            log.warning(
+                "%s: skipped %d of %d scenes shorter than the window (n_hist=%d + 1 + n_future=%d = %d frames)",
+                where,
+                len(short),
+                len(scenes),
+                self.n_hist,
+                self.n_future,
+                self.window_length,
+            )
         if not windows:
-            raise ValueError(f"{where}: no clip window: {len(scenes)} scenes, none with at least n_hist="
-                             f"{self.n_hist} + 1 + n_future={self.n_future} = {self.window_length} frames")
+            raise ValueError(
+                f"{where}: no clip window: {len(scenes)} scenes, none with at least n_hist="
+                f"{self.n_hist} + 1 + n_future={self.n_future} = {self.window_length} frames"
+            )
         return windows, lengths
 
     def __len__(self) -> int:
@@ -83,9 +101,11 @@ class ClipDataset(Dataset):
         """The schema Clip of sample ``i`` (history, current, future frames) for the metrics."""
         scene, index = self.windows[i]
         load = self.source.load_frame
-        return Clip(history=[load(scene, j, with_images) for j in range(index - self.n_hist, index)],
-                    current=load(scene, index, with_images),
-                    future=[load(scene, j, False) for j in range(index + 1, index + 1 + self.n_future)])
+        return Clip(
+            history=[load(scene, j, with_images) for j in range(index - self.n_hist, index)],
+            current=load(scene, index, with_images),
+            future=[load(scene, j, False) for j in range(index + 1, index + 1 + self.n_future)],
+        )
 
     def __getitem__(self, i: int) -> dict:
         scene, index = self.windows[i]
@@ -120,6 +140,8 @@ class ClipDataset(Dataset):
 
     def _images(self, frame: Frame) -> np.ndarray:
         if frame.cameras.images is None:
-            raise SchemaError(f"frame {frame.token} of {source_root(self.source)!r}: 'cameras.images' is None "
-                              "although images were requested (with_images=True)")
+            raise SchemaError(
+                f"frame {frame.token} of {source_root(self.source)!r}: 'cameras.images' is None "
+                "although images were requested (with_images=True)"
+            )
         return frame.cameras.images

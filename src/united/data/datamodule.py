@@ -48,23 +48,40 @@ class ClipDataModule(LightningDataModule):
     of both presets); ``image_hw`` must be a multiple of it, so that every FPN level covers the image exactly and
     the projected keypoints land where the features are."""
 
-    def __init__(self, source: FrameSource | Callable[..., FrameSource], batch_size: int = 4,
-                 num_workers: int = 0, pin_memory: bool = False, n_hist: int = 3, n_future: int = 8,
-                 image_hw: tuple[int, int] | None = None, image_stride: int = 32,
-                 bev_range: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0),
-                 perception_range: tuple[float, float, float, float] = (-50.0, 50.0, -50.0, 50.0),
-                 max_agents: int = 64, max_map: int = 64, augment: bool = False, seed: int = 0,
-                 persistent_workers: bool = False, skip_bad_frames: bool | None = None,
-                 splits: dict[str, str] | None = None, prepare: Callable[[], object] | None = None):
+    def __init__(
+        self,
+        source: FrameSource | Callable[..., FrameSource],
+        batch_size: int = 4,
+        num_workers: int = 0,
+        pin_memory: bool = False,
+        n_hist: int = 3,
+        n_future: int = 8,
+        image_hw: tuple[int, int] | None = None,
+        image_stride: int = 32,
+        bev_range: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0),
+        perception_range: tuple[float, float, float, float] = (-50.0, 50.0, -50.0, 50.0),
+        max_agents: int = 64,
+        max_map: int = 64,
+        augment: bool = False,
+        seed: int = 0,
+        persistent_workers: bool = False,
+        skip_bad_frames: bool | None = None,
+        splits: dict[str, str] | None = None,
+        prepare: Callable[[], object] | None = None,
+    ):
         super().__init__()
         self.save_hyperparameters(ignore=["source", "prepare"], logger=False)
         if skip_bad_frames is not None and hasattr(source, "load_frame"):
-            raise ValueError("skip_bad_frames is given but source is already built: pass skip_bad_frames to the "
-                             "source's constructor, or give ClipDataModule a source factory")
+            raise ValueError(
+                "skip_bad_frames is given but source is already built: pass skip_bad_frames to the "
+                "source's constructor, or give ClipDataModule a source factory"
+            )
         if image_hw is not None and any(v <= 0 or v % image_stride for v in image_hw):
-            raise ValueError(f"data.image_hw={list(image_hw)} is not a multiple of data.image_stride={image_stride} "
-                             f"(the backbone's coarsest stride); use e.g. "
-                             f"{[max(1, round(v / image_stride)) * image_stride for v in image_hw]}")
+            raise ValueError(
+                f"data.image_hw={list(image_hw)} is not a multiple of data.image_stride={image_stride} "
+                f"(the backbone's coarsest stride); use e.g. "
+                f"{[max(1, round(v / image_stride)) * image_stride for v in image_hw]}"
+            )
         self._source_arg = source
         self._prepare = prepare
         self.source: FrameSource | None = None
@@ -94,8 +111,9 @@ class ClipDataModule(LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         world_size, _ = self._world()
         if self.hparams.batch_size % world_size:
-            raise RuntimeError(f"batch_size ({self.hparams.batch_size}) is not divisible by the number of devices "
-                               f"({world_size})")
+            raise RuntimeError(
+                f"batch_size ({self.hparams.batch_size}) is not divisible by the number of devices ({world_size})"
+            )
         self.batch_size_per_device = self.hparams.batch_size // world_size
         self.source = self.source or self._build_source()
         for role in STAGE_SPLITS[stage] if stage else ("train", "val", "test"):
@@ -107,10 +125,19 @@ class ClipDataModule(LightningDataModule):
 
     def _dataset(self, role: str) -> ClipDataset:
         h = self.hparams
-        return ClipDataset(self.source, self.splits[role], n_hist=h.n_hist, n_future=h.n_future,
-                           image_hw=h.image_hw, bev_range=h.bev_range, perception_range=h.perception_range,
-                           max_agents=h.max_agents, max_map=h.max_map, augment=h.augment and role == "train",
-                           seed=h.seed)
+        return ClipDataset(
+            self.source,
+            self.splits[role],
+            n_hist=h.n_hist,
+            n_future=h.n_future,
+            image_hw=h.image_hw,
+            bev_range=h.bev_range,
+            perception_range=h.perception_range,
+            max_agents=h.max_agents,
+            max_map=h.max_map,
+            augment=h.augment and role == "train",
+            seed=h.seed,
+        )
 
     def _check_disjoint(self) -> None:
         """A scene in two splits would leak evaluation data into training: refuse it (two roles may name
@@ -118,10 +145,12 @@ class ClipDataModule(LightningDataModule):
         scenes = {role: {scene for scene, _ in ds.scene_lengths} for role, ds in self.datasets.items()}
         roles = sorted(scenes)
         for i, a in enumerate(roles):
-            for b in roles[i + 1:]:
+            for b in roles[i + 1 :]:
                 if self.splits[a] != self.splits[b] and scenes[a] & scenes[b]:
-                    raise ValueError(f"source {source_root(self.source)!r}: scenes {sorted(scenes[a] & scenes[b])} "
-                                     f"are in both the {a} and the {b} split")
+                    raise ValueError(
+                        f"source {source_root(self.source)!r}: scenes {sorted(scenes[a] & scenes[b])} "
+                        f"are in both the {a} and the {b} split"
+                    )
 
     def _get(self, role: str) -> ClipDataset:
         if role not in self.datasets:
@@ -144,16 +173,24 @@ class ClipDataModule(LightningDataModule):
     def _loader(self, dataset: ClipDataset, **sampling) -> DataLoader:
         h = self.hparams
         _, rank = self._world()
-        return DataLoader(dataset, num_workers=h.num_workers, pin_memory=h.pin_memory, collate_fn=collate_clips,
-                          worker_init_fn=seed_worker, persistent_workers=h.persistent_workers and h.num_workers > 0,
-                          generator=torch.Generator().manual_seed(h.seed + rank), **sampling)
+        return DataLoader(
+            dataset,
+            num_workers=h.num_workers,
+            pin_memory=h.pin_memory,
+            collate_fn=collate_clips,
+            worker_init_fn=seed_worker,
+            persistent_workers=h.persistent_workers and h.num_workers > 0,
+            generator=torch.Generator().manual_seed(h.seed + rank),
+            **sampling,
+        )
 
     def train_dataloader(self) -> DataLoader:
         # The order of epoch e is a function of (seed, e) alone (Lightning calls set_epoch), also on one device,
         # so a run resumed from a checkpoint sees exactly the batches the uninterrupted run would have seen.
         world_size, rank = self._world()
-        sampler = DistributedSampler(self.train_set, num_replicas=world_size, rank=rank, shuffle=True,
-                                     seed=self.hparams.seed)
+        sampler = DistributedSampler(
+            self.train_set, num_replicas=world_size, rank=rank, shuffle=True, seed=self.hparams.seed
+        )
         return self._loader(self.train_set, batch_size=self.batch_size_per_device, sampler=sampler)
 
     def _stream_loader(self, dataset: ClipDataset) -> DataLoader:

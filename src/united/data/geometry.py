@@ -90,8 +90,7 @@ def box_polygon_xy(boxes: np.ndarray) -> np.ndarray:
     return box_corners(boxes)[:, :4, :2]
 
 
-def project_points(points: np.ndarray, ego2img: np.ndarray, min_depth: float = 0.1
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def project_points(points: np.ndarray, ego2img: np.ndarray, min_depth: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """Project (N, 3) ego points into V cameras.
 
     Returns ``uv`` (V, N, 2) pixels and ``valid`` (V, N): in front of the camera by ``min_depth``.

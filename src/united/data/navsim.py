@@ -40,20 +40,51 @@ import yaml
 
 from united.data.geometry import pose_matrix, quaternion_yaw, transform_points, wrap_angle
 from united.data.nuplan_map import NuplanMap, find_gpkg
-from united.data.schema import (AGENT_CLASSES, EGO_FUTURE_STEPS, Agents, Cameras, Command, EgoState, Frame,
-                                MapData)
-from united.data.sources import (DEFAULT_BEV_RANGE, DataError, ImageReader, SkipCounter, SkippingSource,
-                                 TrackFrame, agent_futures, ego_future, jpeg_hw, load_pickle, require, rigid,
-                                 stable_track_id, warn_once, window_starts)
+from united.data.schema import AGENT_CLASSES, EGO_FUTURE_STEPS, Agents, Cameras, Command, EgoState, Frame, MapData
+from united.data.sources import (
+    DEFAULT_BEV_RANGE,
+    DataError,
+    ImageReader,
+    SkipCounter,
+    SkippingSource,
+    TrackFrame,
+    agent_futures,
+    ego_future,
+    jpeg_hw,
+    load_pickle,
+    require,
+    rigid,
+    stable_track_id,
+    warn_once,
+    window_starts,
+)
 
 CAMERAS = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
 NUM_HISTORY, NUM_FUTURE, FRAME_INTERVAL = 4, 10, 1
 # nuPlan tracked-object names -> AGENT_CLASSES. czone_sign and generic_object are static road-side obstacles;
 # "barrier" is the nearest nuScenes class (PDM also treats all four static kinds alike).
-CLASS_MAP = {"vehicle": "car", "pedestrian": "pedestrian", "bicycle": "bicycle", "traffic_cone": "traffic_cone",
-             "barrier": "barrier", "czone_sign": "barrier", "generic_object": "barrier"}
-FRAME_KEYS = ("token", "timestamp", "log_name", "map_location", "roadblock_ids", "traffic_lights", "cams",
-              "ego2global_translation", "ego2global_rotation", "ego_dynamic_state", "driving_command")
+CLASS_MAP = {
+    "vehicle": "car",
+    "pedestrian": "pedestrian",
+    "bicycle": "bicycle",
+    "traffic_cone": "traffic_cone",
+    "barrier": "barrier",
+    "czone_sign": "barrier",
+    "generic_object": "barrier",
+}
+FRAME_KEYS = (
+    "token",
+    "timestamp",
+    "log_name",
+    "map_location",
+    "roadblock_ids",
+    "traffic_lights",
+    "cams",
+    "ego2global_translation",
+    "ego2global_rotation",
+    "ego_dynamic_state",
+    "driving_command",
+)
 CAM_KEYS = ("data_path", "sensor2lidar_rotation", "sensor2lidar_translation", "cam_intrinsic")
 ANN_KEYS = ("gt_boxes", "gt_names", "gt_velocity_3d", "track_tokens")
 MAP_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}  # NavSimScenario.__init__
@@ -85,11 +116,20 @@ class NavsimSource(SkippingSource):
 
     name = "navsim"
 
-    def __init__(self, root: str, split_logs: dict[str, str] | None = None,
-                 split_tokens: dict[str, str] | None = None, maps_root: str | None = None,
-                 bev_range=DEFAULT_BEV_RANGE, skip_bad_frames: bool = False, has_route: bool = True,
-                 future_frames: int = 8, image_hw: tuple[int, int] | None = None, image_cache: int = 32,
-                 decode_device: str = "cpu"):
+    def __init__(
+        self,
+        root: str,
+        split_logs: dict[str, str] | None = None,
+        split_tokens: dict[str, str] | None = None,
+        maps_root: str | None = None,
+        bev_range=DEFAULT_BEV_RANGE,
+        skip_bad_frames: bool = False,
+        has_route: bool = True,
+        future_frames: int = 8,
+        image_hw: tuple[int, int] | None = None,
+        image_cache: int = 32,
+        decode_device: str = "cpu",
+    ):
         if not 0 <= future_frames <= NUM_FUTURE:
             raise ValueError(f"NavsimSource: option future_frames must be in [0, {NUM_FUTURE}], got {future_frames}")
         self.root = Path(root)
@@ -141,13 +181,23 @@ class NavsimSource(SkippingSource):
         f = frames[i]
         ego2globals = self._poses(w.log)
         future = ego_future(ego2globals, i)
-        ego = EgoState(ego2globals[i], np.asarray(f["ego_dynamic_state"][:2], np.float32),
-                       np.asarray(f["ego_dynamic_state"][2:4], np.float32), _command(f, self._log_path(w.log)))
-        frame = Frame(token=str(f["token"]), scene=scene, index=index, timestamp=float(f["timestamp"]) * 1e-6,
-                      cameras=self._cameras(f, w.log, with_images), ego=ego,
-                      agents=self._agents(frames, ego2globals, i, w.log),
-                      map=self._map(f, ego2globals[i], f"{self._log_path(w.log)} frame {i}"),
-                      ego_future=future)
+        ego = EgoState(
+            ego2globals[i],
+            np.asarray(f["ego_dynamic_state"][:2], np.float32),
+            np.asarray(f["ego_dynamic_state"][2:4], np.float32),
+            _command(f, self._log_path(w.log)),
+        )
+        frame = Frame(
+            token=str(f["token"]),
+            scene=scene,
+            index=index,
+            timestamp=float(f["timestamp"]) * 1e-6,
+            cameras=self._cameras(f, w.log, with_images),
+            ego=ego,
+            agents=self._agents(frames, ego2globals, i, w.log),
+            map=self._map(f, ego2globals[i], f"{self._log_path(w.log)} frame {i}"),
+            ego_future=future,
+        )
         return frame.validate(source=str(self._log_path(w.log)))
 
     # ------------------------------------------------------------ indexing
@@ -189,9 +239,16 @@ class NavsimSource(SkippingSource):
     @functools.lru_cache(maxsize=32)
     def _poses(self, log: str) -> np.ndarray:
         """(N, 4, 4) SE(2) rear-axle ego2global of every frame of the log (navsim's ``StateSE2`` ego pose)."""
-        return np.stack([pose_matrix(*np.asarray(f["ego2global_translation"], np.float64)[:2],
-                                     quaternion_yaw(f["ego2global_rotation"]), float(f["ego2global_translation"][2]))
-                         for f in self._frames(log)])
+        return np.stack(
+            [
+                pose_matrix(
+                    *np.asarray(f["ego2global_translation"], np.float64)[:2],
+                    quaternion_yaw(f["ego2global_rotation"]),
+                    float(f["ego2global_translation"][2]),
+                )
+                for f in self._frames(log)
+            ]
+        )
 
     # ------------------------------------------------------------ frame parts
     def _cameras(self, f: dict, log: str, with_images: bool) -> Cameras:
@@ -199,13 +256,17 @@ class NavsimSource(SkippingSource):
         cams = [f["cams"][c] for c in CAMERAS]
         paths = tuple(str(blobs / c["data_path"]) for c in cams)
         stored = jpeg_hw(paths[0])
-        images = self.images.read(paths, tuple(f"cams.{n}.data_path" for n in CAMERAS), stored) \
-            if with_images else None
-        return Cameras(names=CAMERAS,
-                       intrinsics=self.images.intrinsics(np.stack([c["cam_intrinsic"] for c in cams]), stored),
-                       cam2ego=np.stack([rigid(c["sensor2lidar_rotation"], c["sensor2lidar_translation"])
-                                         for c in cams]).astype(np.float32),
-                       image_size=self.images.size(stored), images=images, image_paths=paths)
+        images = self.images.read(paths, tuple(f"cams.{n}.data_path" for n in CAMERAS), stored) if with_images else None
+        return Cameras(
+            names=CAMERAS,
+            intrinsics=self.images.intrinsics(np.stack([c["cam_intrinsic"] for c in cams]), stored),
+            cam2ego=np.stack([rigid(c["sensor2lidar_rotation"], c["sensor2lidar_translation"]) for c in cams]).astype(
+                np.float32
+            ),
+            image_size=self.images.size(stored),
+            images=images,
+            image_paths=paths,
+        )
 
     def _agents(self, frames: list[dict], ego2globals: np.ndarray, i: int, log: str) -> Agents:
         boxes, vel, labels, tids = _annotations(frames[i], f"{self._log_path(log)} frame {i}")
@@ -220,8 +281,11 @@ class NavsimSource(SkippingSource):
 
     def _map(self, f: dict, ego2global: np.ndarray, where: str) -> MapData:
         if not self.maps_root:
-            warn_once("navsim-no-map", "NAVSIM: NUPLAN_MAPS_ROOT / maps_root not set: map task disabled and PDM "
-                      f"inputs missing ({', '.join(PDM_INPUTS)})")
+            warn_once(
+                "navsim-no-map",
+                "NAVSIM: NUPLAN_MAPS_ROOT / maps_root not set: map task disabled and PDM "
+                f"inputs missing ({', '.join(PDM_INPUTS)})",
+            )
             return MapData(available=False)
         loc = MAP_ALIASES.get(str(f["map_location"]), str(f["map_location"]))
         if loc not in self._maps:
@@ -240,8 +304,9 @@ def check_frame(f: dict, where: str, blobs: Path) -> None:
             raise DataError(f"{where}: missing field 'cams.{cam}'")
         require(f["cams"][cam], CAM_KEYS, f"{where} cams.{cam}")
         if not (blobs / f["cams"][cam]["data_path"]).is_file():
-            raise DataError(f"{where}: field 'cams.{cam}.data_path' points to a missing file "
-                            f"{blobs / f['cams'][cam]['data_path']}")
+            raise DataError(
+                f"{where}: field 'cams.{cam}.data_path' points to a missing file {blobs / f['cams'][cam]['data_path']}"
+            )
     if np.asarray(f["driving_command"]).shape != (4,):
         raise DataError(f"{where}: field 'driving_command' must be a 4-way one-hot")
     if "anns" in f:
@@ -311,12 +376,15 @@ class Trajectory:
 
     poses: np.ndarray
     trajectory_sampling: TrajectorySampling = field(
-        default_factory=lambda: TrajectorySampling(time_horizon=4, interval_length=NAVSIM_INTERVAL))
+        default_factory=lambda: TrajectorySampling(time_horizon=4, interval_length=NAVSIM_INTERVAL)
+    )
 
     def __post_init__(self) -> None:
         if self.poses.shape != (self.trajectory_sampling.num_poses, 3):
-            raise ValueError(f"Trajectory: poses of shape {self.poses.shape}, its sampling has "
-                             f"{self.trajectory_sampling.num_poses} poses of (x, y, heading)")
+            raise ValueError(
+                f"Trajectory: poses of shape {self.poses.shape}, its sampling has "
+                f"{self.trajectory_sampling.num_poses} poses of (x, y, heading)"
+            )
 
 
 STANDINS = {Trajectory: TRAJECTORY_CLASS, TrajectorySampling: SAMPLING_CLASS}
@@ -358,10 +426,17 @@ def navsim_trajectories(trajectories: dict[str, np.ndarray], stage: str = "submi
     return out
 
 
-def write_navsim_submission(path: str | os.PathLike, trajectories: dict[str, np.ndarray], version: str = "v1",
-                            second_stage: dict[str, np.ndarray] | None = None, team_name: str = "united",
-                            authors: list[str] | None = None, email: str = "", institution: str = "",
-                            country: str = "") -> None:
+def write_navsim_submission(
+    path: str | os.PathLike,
+    trajectories: dict[str, np.ndarray],
+    version: str = "v1",
+    second_stage: dict[str, np.ndarray] | None = None,
+    team_name: str = "united",
+    authors: list[str] | None = None,
+    email: str = "",
+    institution: str = "",
+    country: str = "",
+) -> None:
     """NAVSIM leaderboard pickle as navsim's ``run_create_submission_pickle`` writes it: its metadata keys and
     ``predictions = [{token: Trajectory}]`` (v1), or the first and second stage predictions of NAVSIM v2's
     two-stage splits, the second stage over their synthetic scenes (``second_stage``, required for v2). The
@@ -371,11 +446,18 @@ def write_navsim_submission(path: str | os.PathLike, trajectories: dict[str, np.
         raise ValueError(f"submission version must be one of {sorted(PREDICTION_KEYS)}, got {version!r}")
     stages = [trajectories] if version == "v1" else [trajectories, second_stage]
     if stages[-1] is None:
-        raise ValueError("a NAVSIM v2 submission needs second_stage: the trajectories on the synthetic scenes of "
-                         "the two-stage split, which NavsimSource does not serve; create it with navsim's "
-                         "run_create_submission_pickle.py and united.agents.navsim.UniTeDAgent (data/README.md)")
-    payload = {"team_name": team_name, "authors": authors or [], "email": email, "institution": institution,
-               "country / region": country}
+        raise ValueError(
+            "a NAVSIM v2 submission needs second_stage: the trajectories on the synthetic scenes of "
+            "the two-stage split, which NavsimSource does not serve; create it with navsim's "
+            "run_create_submission_pickle.py and united.agents.navsim.UniTeDAgent (data/README.md)"
+        )
+    payload = {
+        "team_name": team_name,
+        "authors": authors or [],
+        "email": email,
+        "institution": institution,
+        "country / region": country,
+    }
     payload.update({key: [navsim_trajectories(preds, key)] for key, preds in zip(PREDICTION_KEYS[version], stages)})
     with open(path, "wb") as fh:
         _SubmissionPickler(fh, protocol=4).dump(payload)

@@ -60,11 +60,18 @@ from united.data.sources import DEFAULT_BEV_RANGE, DataError, crop_lines, local_
 MAPS_VERSION = "nuplan-maps-v1.0"
 META_TABLE, META_KEY = "meta", "projectedCoordSystem"
 # NuPlanMap._vector_layer_mapping (+ its lane-connector polygon layer), by the role each has here
-LAYERS = {"lane": "lanes_polygons", "lane_connector": "lane_connectors",
-          "lane_connector_polygon": "gen_lane_connectors_scaled_width_polygons", "baseline_path": "baseline_paths",
-          "boundary": "boundaries", "crosswalk": "crosswalks", "roadblock": "lane_groups_polygons",
-          "roadblock_connector": "lane_group_connectors", "intersection": "intersections",
-          "carpark": "carpark_areas"}
+LAYERS = {
+    "lane": "lanes_polygons",
+    "lane_connector": "lane_connectors",
+    "lane_connector_polygon": "gen_lane_connectors_scaled_width_polygons",
+    "baseline_path": "baseline_paths",
+    "boundary": "boundaries",
+    "crosswalk": "crosswalks",
+    "roadblock": "lane_groups_polygons",
+    "roadblock_connector": "lane_group_connectors",
+    "intersection": "intersections",
+    "carpark": "carpark_areas",
+}
 # GeoPackage blob header: "GP", version, flags; flags bits 1-3 give the envelope size.
 _ENVELOPE_BYTES = {0: 0, 1: 32, 2: 48, 3: 48, 4: 64}
 DIVIDER_INSET_M = 0.5
@@ -85,7 +92,7 @@ def parse_gpkg_geometry(blob: bytes, where: str):
     envelope = (blob[3] >> 1) & 0b111
     if envelope not in _ENVELOPE_BYTES:
         raise DataError(f"{where}: invalid GeoPackage envelope code {envelope}")
-    return shapely.from_wkb(blob[8 + _ENVELOPE_BYTES[envelope]:])
+    return shapely.from_wkb(blob[8 + _ENVELOPE_BYTES[envelope] :])
 
 
 class GeoPackage:
@@ -111,8 +118,9 @@ class GeoPackage:
         """Rows of a layer as dicts; the geometry column is parsed into ``geometry``, in ``self.crs``."""
         where = f"{self.path}: layer '{name}'"
         try:
-            geom = self.con.execute("SELECT column_name, srs_id FROM gpkg_geometry_columns WHERE table_name=?",
-                                    (name,)).fetchone()
+            geom = self.con.execute(
+                "SELECT column_name, srs_id FROM gpkg_geometry_columns WHERE table_name=?", (name,)
+            ).fetchone()
             if geom is None:
                 raise DataError(f"{where} is not in gpkg_geometry_columns (not a nuPlan map GeoPackage?)")
             cur = self.con.execute(f'SELECT * FROM "{name}"')
@@ -130,8 +138,10 @@ class GeoPackage:
         return rows
 
     def _srs(self, srs_id: int, where: str) -> pyproj.CRS:
-        row = self.con.execute("SELECT organization, organization_coordsys_id, definition FROM gpkg_spatial_ref_sys "
-                               "WHERE srs_id=?", (srs_id,)).fetchone()
+        row = self.con.execute(
+            "SELECT organization, organization_coordsys_id, definition FROM gpkg_spatial_ref_sys WHERE srs_id=?",
+            (srs_id,),
+        ).fetchone()
         if row is None:
             raise DataError(f"{where}: srs_id {srs_id} is not in gpkg_spatial_ref_sys")
         org, code, definition = row
@@ -157,8 +167,10 @@ def find_gpkg(maps_root: Path, map_location: str) -> Path:
         return maps_root / map_location / str(versions[map_location]["version"]) / "map.gpkg"
     found = sorted(Path(maps_root, map_location).glob("*/map.gpkg"))
     if len(found) != 1:
-        raise DataError(f"{maps_root}: expected one '{map_location}/<version>/map.gpkg' (NUPLAN_MAPS_ROOT layout) "
-                        f"or {index.name}, found {[str(p) for p in found]}")
+        raise DataError(
+            f"{maps_root}: expected one '{map_location}/<version>/map.gpkg' (NUPLAN_MAPS_ROOT layout) "
+            f"or {index.name}, found {[str(p) for p in found]}"
+        )
     return found[0]
 
 
@@ -188,8 +200,9 @@ class _Layer:
 
 
 def _layer(rows: list[dict], where: str, id_key: str = "fid") -> _Layer:
-    return _Layer(np.asarray([_int(r[id_key], f"{where}.{id_key}") for r in rows], np.int64),
-                  [r["geometry"] for r in rows])
+    return _Layer(
+        np.asarray([_int(r[id_key], f"{where}.{id_key}") for r in rows], np.int64), [r["geometry"] for r in rows]
+    )
 
 
 def _headings(line: np.ndarray) -> np.ndarray:
@@ -221,8 +234,9 @@ class NuplanMap:
         self.block_connectors = _layer(rows["roadblock_connector"], w["roadblock_connector"])
         self.connector_blocks = {int(i) for i in self.block_connectors.ids}
         self.block_ids = {int(i) for i in self.roadblocks.ids} | self.connector_blocks
-        self.block_polygon = {int(i): g for layer in (self.roadblocks, self.block_connectors)
-                              for i, g in zip(layer.ids, layer.geoms)}
+        self.block_polygon = {
+            int(i): g for layer in (self.roadblocks, self.block_connectors) for i, g in zip(layer.ids, layer.geoms)
+        }
         self.incoming: dict[int, list[int]] = {}  # roadblock graph, edges in the layer's row order as the devkit
         self.outgoing: dict[int, list[int]] = {}
         for r in rows["roadblock_connector"]:
@@ -257,12 +271,22 @@ class NuplanMap:
             self.lanes_of.setdefault(block, []).append(edge)
         self.surface = {int(i): g for layer in (self.lanes, self.connectors) for i, g in zip(layer.ids, layer.geoms)}
 
-    def query(self, ego2global: np.ndarray, roadblock_ids: list[str], red_connector_ids: list[int],
-              bev_range=DEFAULT_BEV_RANGE, where: str = "") -> MapData:
+    def query(
+        self,
+        ego2global: np.ndarray,
+        roadblock_ids: list[str],
+        red_connector_ids: list[int],
+        bev_range=DEFAULT_BEV_RANGE,
+        where: str = "",
+    ) -> MapData:
         """MapData around ``ego2global`` (used as its SE(2) pose) with the frame's route and red connectors."""
         ego = planar_pose(ego2global)
-        region = box(ego[0, 3] - QUERY_RADIUS_M, ego[1, 3] - QUERY_RADIUS_M,
-                     ego[0, 3] + QUERY_RADIUS_M, ego[1, 3] + QUERY_RADIUS_M)
+        region = box(
+            ego[0, 3] - QUERY_RADIUS_M,
+            ego[1, 3] - QUERY_RADIUS_M,
+            ego[0, 3] + QUERY_RADIUS_M,
+            ego[1, 3] + QUERY_RADIUS_M,
+        )
         road = unary_union([layer.geoms[i] for layer in self.drivable for i in layer.near(region)])
         lines, labels = self._vector_lines(road, region)
         lines, labels = crop_lines(lines, labels, ego, bev_range)
@@ -280,40 +304,51 @@ class NuplanMap:
             "drivable_area": local_polygons(list(getattr(road, "geoms", [road])), ego),
             "lane": local_polygons([self.lanes.geoms[i] for i in lane_idx], ego),
             "lane_connector": local_polygons([self.connectors.geoms[i] for i in conn_idx], ego),
-            "intersection": local_polygons([self.intersections.geoms[i]
-                                            for i in self.intersections.near(region)], ego),
+            "intersection": local_polygons([self.intersections.geoms[i] for i in self.intersections.near(region)], ego),
             "crosswalk": local_polygons([self.crosswalks.geoms[i] for i in self.crosswalks.near(region)], ego),
-            "red_light": local_polygons([self.connectors.geoms[i] for i in conn_idx
-                                         if int(self.connectors.ids[i]) in red], ego),
+            "red_light": local_polygons(
+                [self.connectors.geoms[i] for i in conn_idx if int(self.connectors.ids[i]) in red], ego
+            ),
             "carpark": local_polygons([self.carparks.geoms[i] for i in self.carparks.near(region)], ego),
         }
         polygon_ids = {  # the fids of the polygons above, in their order (local_polygons drops empty ones)
             "lane": [int(self.lanes.ids[i]) for i in lane_idx if not self.lanes.geoms[i].is_empty],
             "lane_connector": [int(self.connectors.ids[i]) for i in conn_idx if not self.connectors.geoms[i].is_empty],
-            "red_light": [int(self.connectors.ids[i]) for i in conn_idx
-                          if int(self.connectors.ids[i]) in red and not self.connectors.geoms[i].is_empty]}
+            "red_light": [
+                int(self.connectors.ids[i])
+                for i in conn_idx
+                if int(self.connectors.ids[i]) in red and not self.connectors.geoms[i].is_empty
+            ],
+        }
         route = self._route(ego, route_blocks)
         if len(route):
             route[:, :2] = transform_points(route[:, :2], g2e)
             route[:, 2] = wrap_angle(route[:, 2] - np.arctan2(ego[1, 0], ego[0, 0]))
-        return MapData(lines=lines, line_labels=labels, centerlines=centerlines,
-                       centerline_ids=np.asarray(ids, np.int64),
-                       successors={i: self.successors.get(i, []) for i in ids}, polygons=polygons,
-                       route=route.astype(np.float32),
-                       route_lane_ids=np.asarray(sorted(i for i in ids if self.roadblock_of.get(i) in on_route),
-                                                 np.int64),
-                       centerline_roadblock_ids=np.asarray([self.roadblock_of.get(i, -1) for i in ids], np.int64),
-                       centerline_speed_limits=np.asarray([self.speed_limit.get(i, np.nan) for i in ids], np.float32),
-                       route_roadblock_ids=np.asarray(route_blocks, np.int64), available=True,
-                       polygon_ids={k: np.asarray(v, np.int64) for k, v in polygon_ids.items()})
+        return MapData(
+            lines=lines,
+            line_labels=labels,
+            centerlines=centerlines,
+            centerline_ids=np.asarray(ids, np.int64),
+            successors={i: self.successors.get(i, []) for i in ids},
+            polygons=polygons,
+            route=route.astype(np.float32),
+            route_lane_ids=np.asarray(sorted(i for i in ids if self.roadblock_of.get(i) in on_route), np.int64),
+            centerline_roadblock_ids=np.asarray([self.roadblock_of.get(i, -1) for i in ids], np.int64),
+            centerline_speed_limits=np.asarray([self.speed_limit.get(i, np.nan) for i in ids], np.float32),
+            route_roadblock_ids=np.asarray(route_blocks, np.int64),
+            available=True,
+            polygon_ids={k: np.asarray(v, np.int64) for k, v in polygon_ids.items()},
+        )
 
     def _route_blocks(self, roadblock_ids: list[str], where: str) -> list[int]:
         """The frame's route roadblocks, repeats removed in order (navsim ``_load_route_dicts``)."""
         blocks = list(dict.fromkeys(_int(i, f"{where} field 'roadblock_ids'") for i in roadblock_ids))
         missing = [b for b in blocks if b not in self.block_ids]
         if missing:
-            raise DataError(f"{where}: field 'roadblock_ids' has roadblock {missing[0]} that {self.path} does not "
-                            f"have in '{LAYERS['roadblock']}' or '{LAYERS['roadblock_connector']}'")
+            raise DataError(
+                f"{where}: field 'roadblock_ids' has roadblock {missing[0]} that {self.path} does not "
+                f"have in '{LAYERS['roadblock']}' or '{LAYERS['roadblock_connector']}'"
+            )
         return blocks
 
     # ------------------------------------------------------------ route correction (global frame)
@@ -332,7 +367,7 @@ class NuplanMap:
             else:
                 path = self._search(start, route[:3], FORWARD_DEPTH, forward=True)
                 if path is not None:
-                    route = path + route[route.index(path[-1]) + 1:]
+                    route = path + route[route.index(path[-1]) + 1 :]
         repaired = []
         for a, b in zip(route, route[1:] + [None]):
             repaired.append(a)
@@ -350,8 +385,11 @@ class NuplanMap:
         patch = box(*(xy - CANDIDATE_RADIUS_M), *(xy + CANDIDATE_RADIUS_M))
         found = [int(layer.ids[i]) for layer in layers for i in layer.near(patch)]
         if not found:
-            found = [int(layer.ids[np.argmin(shapely.distance(layer.geoms, Point(*xy)))]) for layer in layers
-                     if len(layer.ids)]
+            found = [
+                int(layer.ids[np.argmin(shapely.distance(layer.geoms, Point(*xy)))])
+                for layer in layers
+                if len(layer.ids)
+            ]
         fits: dict[bool, list[tuple[float, int]]] = {True: [], False: []}  # on route -> (distance, roadblock)
         nearest = []  # per roadblock: the distance of its lane passing nearest
         for block in found:
@@ -414,15 +452,22 @@ class NuplanMap:
         return route
 
     def _vector_lines(self, road, region) -> tuple[list[np.ndarray], list[int]]:
-        rings = [np.asarray(r.coords)[:, :2] for p in getattr(road, "geoms", [road]) if not p.is_empty
-                 for r in (p.exterior, *p.interiors)]
+        rings = [
+            np.asarray(r.coords)[:, :2]
+            for p in getattr(road, "geoms", [road])
+            if not p.is_empty
+            for r in (p.exterior, *p.interiors)
+        ]
         inner = road.buffer(-DIVIDER_INSET_M)
         near = (self.boundaries.geoms[i] for i in self.boundaries.near(region))
         dividers = [np.asarray(g.coords)[:, :2] for g in near if inner.contains(g.interpolate(0.5, normalized=True))]
         crossings = [np.asarray(self.crosswalks.geoms[i].exterior.coords)[:, :2] for i in self.crosswalks.near(region)]
         lines = dividers + crossings + rings
-        labels = ([MAP_CLASSES.index("lane_divider")] * len(dividers) + [MAP_CLASSES.index("ped_crossing")]
-                  * len(crossings) + [MAP_CLASSES.index("road_boundary")] * len(rings))
+        labels = (
+            [MAP_CLASSES.index("lane_divider")] * len(dividers)
+            + [MAP_CLASSES.index("ped_crossing")] * len(crossings)
+            + [MAP_CLASSES.index("road_boundary")] * len(rings)
+        )
         return lines, labels
 
     # ------------------------------------------------------------ PDM-Closed centreline (global frame)
@@ -433,7 +478,7 @@ class NuplanMap:
             return np.zeros((0, 3))
         start = self._starting_lane(ego, candidates)
         k = route_blocks.index(self.roadblock_of[start])
-        target = route_blocks[k:k + ROUTE_SEARCH_DEPTH][-1]
+        target = route_blocks[k : k + ROUTE_SEARCH_DEPTH][-1]
         path = [self.baselines[e] for e in self._dijkstra(start, set(candidates), target)]
         pts = np.concatenate([np.column_stack([p, _headings(p)]) for p in path])
         return pts[np.r_[True, np.linalg.norm(np.diff(pts[:, :2], axis=0), axis=1) > 1e-6]]  # lanes share joints
@@ -446,9 +491,11 @@ class NuplanMap:
         axle = Point(*xy)
         holding = [e for e in candidates if e in self.surface and self.surface[e].intersects(axle)]
         if holding:
+
             def error(e):
                 line = self.baselines[e]
                 return abs(wrap_angle(_headings(line)[np.argmin(np.linalg.norm(line - xy, axis=1))] - yaw))
+
             return min(holding, key=error)
         return min(candidates, key=lambda e: self.surface[e].distance(axle) if e in self.surface else np.inf)
 

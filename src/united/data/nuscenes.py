@@ -24,9 +24,24 @@ from shapely.ops import unary_union
 
 from united.data.geometry import rotate_vectors, transform_boxes, wrap_angle
 from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Agents, Cameras, EgoState, Frame, MapData
-from united.data.sources import (DEFAULT_BEV_RANGE, DataError, ImageReader, SkipCounter, SkippingSource,
-                                 TrackFrame, agent_futures, command_from_future, crop_lines, ego_future, ego_motion,
-                                 local_polygons, quaternion_to_matrix, rigid, stable_track_id, warn_once)
+from united.data.sources import (
+    DEFAULT_BEV_RANGE,
+    DataError,
+    ImageReader,
+    SkipCounter,
+    SkippingSource,
+    TrackFrame,
+    agent_futures,
+    command_from_future,
+    crop_lines,
+    ego_future,
+    ego_motion,
+    local_polygons,
+    quaternion_to_matrix,
+    rigid,
+    stable_track_id,
+    warn_once,
+)
 from united.metrics.detection import ATTRIBUTES, attribute_name, predicted_attributes
 
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
@@ -45,10 +60,19 @@ class NuScenesSource(SkippingSource):
 
     name = "nuscenes"
 
-    def __init__(self, root: str, version: str = "v1.0-trainval", bev_range=DEFAULT_BEV_RANGE,
-                 skip_bad_frames: bool = False, verbose: bool = False, image_hw: tuple[int, int] | None = None,
-                 image_cache: int = 32, decode_device: str = "cpu"):
+    def __init__(
+        self,
+        root: str,
+        version: str = "v1.0-trainval",
+        bev_range=DEFAULT_BEV_RANGE,
+        skip_bad_frames: bool = False,
+        verbose: bool = False,
+        image_hw: tuple[int, int] | None = None,
+        image_cache: int = 32,
+        decode_device: str = "cpu",
+    ):
         from nuscenes.nuscenes import NuScenes
+
         if not Path(root, version).is_dir():
             raise DataError(f"{Path(root, version)}: nuScenes version folder not found (options root, version)")
         self.root, self.version, self.bev_range = Path(root), version, tuple(bev_range)
@@ -61,6 +85,7 @@ class NuScenesSource(SkippingSource):
     # ------------------------------------------------------------ FrameSource
     def scenes(self, split: str) -> list[str]:
         from nuscenes.utils.splits import create_splits_scenes, get_scenes_of_custom_split
+
         official = create_splits_scenes()
         if split in official:
             names = [n for n in official[split] if n in self._scene_by_name]
@@ -71,7 +96,9 @@ class NuScenesSource(SkippingSource):
             names = get_scenes_of_custom_split(split, self.nusc)
         missing = [n for n in names if n not in self._scene_by_name]
         if missing:
-            raise DataError(f"{self.root / self.version}/scene.json: split '{split}' names unknown scene '{missing[0]}'")
+            raise DataError(
+                f"{self.root / self.version}/scene.json: split '{split}' names unknown scene '{missing[0]}'"
+            )
         return [n for n in names if self._usable(n)]
 
     def num_frames(self, scene: str) -> int:
@@ -84,10 +111,17 @@ class NuScenesSource(SkippingSource):
         future = ego_future(ego2globals, index)
         vel, acc = ego_motion(ego2globals, times, index)
         ego = EgoState(ego2globals[index], vel, acc, command_from_future(future))
-        frame = Frame(token=sample["token"], scene=scene, index=index, timestamp=sample["timestamp"] * 1e-6,
-                      cameras=self._cameras(sample, ego2globals[index], with_images), ego=ego,
-                      agents=self._agents(samples, ego2globals, index), map=self._map(scene, ego2globals[index]),
-                      ego_future=future)
+        frame = Frame(
+            token=sample["token"],
+            scene=scene,
+            index=index,
+            timestamp=sample["timestamp"] * 1e-6,
+            cameras=self._cameras(sample, ego2globals[index], with_images),
+            ego=ego,
+            agents=self._agents(samples, ego2globals, index),
+            map=self._map(scene, ego2globals[index]),
+            ego_future=future,
+        )
         return frame.validate(source=f"{self.root / self.version} sample {sample['token']}")
 
     # ------------------------------------------------------------ scene index
@@ -96,8 +130,10 @@ class NuScenesSource(SkippingSource):
             for s in self._samples(scene):
                 missing = [c for c in (*CAMERAS, REFERENCE_CHANNEL) if c not in s["data"]]
                 if missing:
-                    raise DataError(f"{self.root / self.version}/sample_data.json: sample {s['token']} has no "
-                                    f"key frame for channel '{missing[0]}'")
+                    raise DataError(
+                        f"{self.root / self.version}/sample_data.json: sample {s['token']} has no "
+                        f"key frame for channel '{missing[0]}'"
+                    )
         except DataError as e:
             self.skips.handle(e)
             return False
@@ -131,14 +167,24 @@ class NuScenesSource(SkippingSource):
             intrinsics.append(np.asarray(cal["camera_intrinsic"], np.float32))
         paths = tuple(str(self.root / sd["filename"]) for sd in sds)
         stored = (int(sds[0]["height"]), int(sds[0]["width"]))
-        images = self.images.read(paths, tuple(f"sample_data[{c}].filename" for c in CAMERAS), stored) \
-            if with_images else None
-        return Cameras(CAMERAS, self.images.intrinsics(np.stack(intrinsics), stored),
-                       np.stack(cam2ego).astype(np.float32), self.images.size(stored), images, paths)
+        images = (
+            self.images.read(paths, tuple(f"sample_data[{c}].filename" for c in CAMERAS), stored)
+            if with_images
+            else None
+        )
+        return Cameras(
+            CAMERAS,
+            self.images.intrinsics(np.stack(intrinsics), stored),
+            np.stack(cam2ego).astype(np.float32),
+            self.images.size(stored),
+            images,
+            paths,
+        )
 
     def _annotations(self, sample: dict) -> tuple[list[dict], np.ndarray]:
         """Annotation records kept (mapped to AGENT_CLASSES) and their labels."""
         from nuscenes.eval.detection.utils import category_to_detection_name
+
         anns, labels = [], []
         for tok in sample["anns"]:
             ann = self.nusc.get("sample_annotation", tok)
@@ -153,31 +199,43 @@ class NuScenesSource(SkippingSource):
         if not anns:
             return Agents.empty()
         g2e = np.linalg.inv(ego2globals[index])
-        glob = np.array([[*a["translation"], a["size"][1], a["size"][0], a["size"][2],
-                          np.arctan2(*_yaw_sin_cos(a["rotation"]))] for a in anns])  # size is w, l, h
+        glob = np.array(
+            [
+                [*a["translation"], a["size"][1], a["size"][0], a["size"][2], np.arctan2(*_yaw_sin_cos(a["rotation"]))]
+                for a in anns
+            ]
+        )  # size is w, l, h
         boxes = transform_boxes(glob, g2e)
         vel = np.nan_to_num(np.stack([self.nusc.box_velocity(a["token"])[:2] for a in anns]))
         tids = np.asarray([stable_track_id(a["instance_token"]) for a in anns], np.int64)
         attributes = np.asarray([self._attribute(a) for a in anns], np.int64)
         later = []
-        for s in samples[index + 1:]:
+        for s in samples[index + 1 :]:
             nxt, _ = self._annotations(s)
-            later.append(TrackFrame(np.asarray([stable_track_id(a["instance_token"]) for a in nxt], np.int64),
-                                    np.asarray([a["translation"][:2] for a in nxt], np.float64).reshape(-1, 2)))
+            later.append(
+                TrackFrame(
+                    np.asarray([stable_track_id(a["instance_token"]) for a in nxt], np.int64),
+                    np.asarray([a["translation"][:2] for a in nxt], np.float64).reshape(-1, 2),
+                )
+            )
         fut, valid = agent_futures(tids, later, g2e)
-        return Agents(boxes.astype(np.float32), rotate_vectors(vel, g2e).astype(np.float32), labels, tids, fut, valid,
-                      attributes)
+        return Agents(
+            boxes.astype(np.float32), rotate_vectors(vel, g2e).astype(np.float32), labels, tids, fut, valid, attributes
+        )
 
     def _attribute(self, ann: dict) -> int:
         """ATTRIBUTES index of an annotation, -1 without; the devkit's load_gt allows at most one."""
         tokens = ann["attribute_tokens"]
         if len(tokens) > 1:
-            raise DataError(f"{self.root / self.version}/sample_annotation.json: annotation {ann['token']} has "
-                            f"{len(tokens)} attribute_tokens (the devkit allows at most one)")
+            raise DataError(
+                f"{self.root / self.version}/sample_annotation.json: annotation {ann['token']} has "
+                f"{len(tokens)} attribute_tokens (the devkit allows at most one)"
+            )
         name = self.nusc.get("attribute", tokens[0])["name"] if tokens else None
         if name is not None and name not in ATTRIBUTES:
-            raise DataError(f"{self.root / self.version}/attribute.json: unknown attribute '{name}' "
-                            f"(annotation {ann['token']})")
+            raise DataError(
+                f"{self.root / self.version}/attribute.json: unknown attribute '{name}' (annotation {ann['token']})"
+            )
         return -1 if name is None else ATTRIBUTES.index(name)
 
     def _map(self, scene: str, ego2global: np.ndarray) -> MapData:
@@ -203,40 +261,57 @@ class _VectorMap:
 
     def __init__(self, root: Path, location: str):
         from nuscenes.map_expansion.map_api import NuScenesMap
+
         m = NuScenesMap(dataroot=str(root), map_name=location)
 
         def polygons(layer: str) -> np.ndarray:
             return np.asarray([m.extract_polygon(r["polygon_token"]) for r in getattr(m, layer)], dtype=object)
+
         self.lanes, self.crossings, self.carparks = polygons("lane"), polygons("ped_crossing"), polygons("carpark_area")
         road = unary_union([*polygons("road_segment"), *self.lanes])
         rings = [r for p in getattr(road, "geoms", [road]) for r in (p.exterior, *p.interiors)]
-        self.lines = {"lane_divider": [m.extract_line(r["line_token"]) for r in m.road_divider + m.lane_divider],
-                      "ped_crossing": [p.exterior for p in self.crossings], "road_boundary": rings}
+        self.lines = {
+            "lane_divider": [m.extract_line(r["line_token"]) for r in m.road_divider + m.lane_divider],
+            "ped_crossing": [p.exterior for p in self.crossings],
+            "road_boundary": rings,
+        }
         self.lines = {k: np.asarray(v, dtype=object) for k, v in self.lines.items()}
-        self.drivable = np.asarray([m.extract_polygon(t) for r in m.drivable_area for t in r["polygon_tokens"]],
-                                   dtype=object)
+        self.drivable = np.asarray(
+            [m.extract_polygon(t) for r in m.drivable_area for t in r["polygon_tokens"]], dtype=object
+        )
 
     def query(self, ego2global: np.ndarray, bev_range) -> MapData:
         region = Point(ego2global[0, 3], ego2global[1, 3]).buffer(MAP_QUERY_RADIUS_M)
 
         def near(geoms: np.ndarray) -> list:
             return list(geoms[shapely.intersects(geoms, region)]) if len(geoms) else []
+
         lines, labels = [], []
         for cls, geoms in self.lines.items():
             found = [np.asarray(g.coords)[:, :2] for g in near(geoms)]
             lines += found
             labels += [MAP_CLASSES.index(cls)] * len(found)
         lines, labels = crop_lines(lines, labels, ego2global, bev_range)
-        polygons = {"drivable_area": self.drivable, "lane": self.lanes, "crosswalk": self.crossings,
-                    "carpark": self.carparks}
-        return MapData(lines=lines, line_labels=labels, available=True,
-                       polygons={k: local_polygons(near(v), ego2global) for k, v in polygons.items()})
+        polygons = {
+            "drivable_area": self.drivable,
+            "lane": self.lanes,
+            "crosswalk": self.crossings,
+            "carpark": self.carparks,
+        }
+        return MapData(
+            lines=lines,
+            line_labels=labels,
+            available=True,
+            polygons={k: local_polygons(near(v), ego2global) for k, v in polygons.items()},
+        )
 
 
 # ---------------------------------------------------------------- submissions
 
-def nuscenes_results(predictions: dict[str, dict], ego2global: dict[str, np.ndarray], tracking: bool = False,
-                     meta: dict | None = None) -> dict:
+
+def nuscenes_results(
+    predictions: dict[str, dict], ego2global: dict[str, np.ndarray], tracking: bool = False, meta: dict | None = None
+) -> dict:
     """Official detection (or tracking: its 7 classes only) result JSON from ego-frame predictions.
 
     ``predictions[sample_token]``: ``boxes`` (N, 7) x, y, z, l, w, h, yaw, ``velocities`` (N, 2), ``labels`` (N,)
@@ -245,31 +320,41 @@ def nuscenes_results(predictions: dict[str, dict], ego2global: dict[str, np.ndar
     results = {}
     for token, e2g in ego2global.items():
         p = predictions.get(token)
-        keep = [] if p is None else [i for i in range(len(p["boxes"]))
-                                     if not tracking or AGENT_CLASSES[int(p["labels"][i])] in TRACKING_CLASSES]
+        keep = (
+            []
+            if p is None
+            else [
+                i
+                for i in range(len(p["boxes"]))
+                if not tracking or AGENT_CLASSES[int(p["labels"][i])] in TRACKING_CLASSES
+            ]
+        )
         results[token] = [_box_record(token, e2g, p, i, tracking) for i in keep]
-    meta = meta or {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False,
-                    "use_external": False}
+    meta = meta or {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False}
     return {"meta": meta, "results": results}
 
 
 def _box_record(token: str, e2g: np.ndarray, p: dict, i: int, tracking: bool) -> dict:
-    box = transform_boxes(np.asarray(p["boxes"][i:i + 1], np.float64), e2g)[0]
+    box = transform_boxes(np.asarray(p["boxes"][i : i + 1], np.float64), e2g)[0]
     vel = rotate_vectors(np.asarray(p["velocities"][i], np.float64), e2g)
     name = AGENT_CLASSES[int(p["labels"][i])]
     half = wrap_angle(box[6]) / 2
-    rec = {"sample_token": token, "translation": box[:3].tolist(), "size": [box[4], box[3], box[5]],
-           "rotation": [float(np.cos(half)), 0.0, 0.0, float(np.sin(half))], "velocity": vel.tolist()}
+    rec = {
+        "sample_token": token,
+        "translation": box[:3].tolist(),
+        "size": [box[4], box[3], box[5]],
+        "rotation": [float(np.cos(half)), 0.0, 0.0, float(np.sin(half))],
+        "velocity": vel.tolist(),
+    }
     if tracking:
-        rec.update(tracking_id=str(int(p["track_ids"][i])), tracking_name=name,
-                   tracking_score=float(p["scores"][i]))
+        rec.update(tracking_id=str(int(p["track_ids"][i])), tracking_name=name, tracking_score=float(p["scores"][i]))
     else:
         attr = p["attributes"][i] if "attributes" in p else predicted_attributes([p["labels"][i]], vel[None])[0]
         rec.update(detection_name=name, detection_score=float(p["scores"][i]), attribute_name=attribute_name(attr))
     return rec
 
 
-def write_nuscenes_results(path: str | os.PathLike, predictions: dict[str, dict],
-                           ego2global: dict[str, np.ndarray], tracking: bool = False) -> None:
+def write_nuscenes_results(
+    path: str | os.PathLike, predictions: dict[str, dict], ego2global: dict[str, np.ndarray], tracking: bool = False
+) -> None:
     Path(path).write_text(json.dumps(nuscenes_results(predictions, ego2global, tracking)))
-

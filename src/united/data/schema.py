@@ -27,19 +27,27 @@ import numpy as np
 # Canonical detection classes (nuScenes' ten, so its official eval applies unchanged); every
 # loader maps its own names onto these.
 AGENT_CLASSES: tuple[str, ...] = (
-    "car", "truck", "bus", "trailer", "construction_vehicle",
-    "pedestrian", "motorcycle", "bicycle", "traffic_cone", "barrier",
+    "car",
+    "truck",
+    "bus",
+    "trailer",
+    "construction_vehicle",
+    "pedestrian",
+    "motorcycle",
+    "bicycle",
+    "traffic_cone",
+    "barrier",
 )
 # Vector-map classes of the map task (MapTR order).
 MAP_CLASSES: tuple[str, ...] = ("lane_divider", "ped_crossing", "road_boundary")
 # Polygon layers the planning metrics use (keys of ``MapData.polygons``).
 POLYGON_LAYERS: tuple[str, ...] = (
-    "drivable_area",   # union of roads, intersections, car parks
-    "lane",            # lane surfaces (one polygon per lane)
+    "drivable_area",  # union of roads, intersections, car parks
+    "lane",  # lane surfaces (one polygon per lane)
     "lane_connector",  # lane surfaces inside intersections
     "intersection",
     "crosswalk",
-    "red_light",       # lane connectors whose light is red at this frame
+    "red_light",  # lane connectors whose light is red at this frame
     "carpark",
 )
 
@@ -106,10 +114,12 @@ class Agents:
     attributes: np.ndarray | None = None  # (N,) int64 index into metrics.detection.ATTRIBUTES, -1 none; nuScenes
 
     @classmethod
-    def empty(cls) -> "Agents":
+    def empty(cls) -> Agents:
         return cls(
-            boxes=np.zeros((0, 7), np.float32), velocities=np.zeros((0, 2), np.float32),
-            labels=np.zeros((0,), np.int64), track_ids=np.zeros((0,), np.int64),
+            boxes=np.zeros((0, 7), np.float32),
+            velocities=np.zeros((0, 2), np.float32),
+            labels=np.zeros((0,), np.int64),
+            track_ids=np.zeros((0,), np.int64),
             future=np.zeros((0, AGENT_FUTURE_STEPS, 2), np.float32),
             future_valid=np.zeros((0, AGENT_FUTURE_STEPS), bool),
         )
@@ -117,10 +127,16 @@ class Agents:
     def __len__(self) -> int:
         return len(self.boxes)
 
-    def select(self, keep: np.ndarray) -> "Agents":
-        return Agents(self.boxes[keep], self.velocities[keep], self.labels[keep],
-                      self.track_ids[keep], self.future[keep], self.future_valid[keep],
-                      None if self.attributes is None else self.attributes[keep])
+    def select(self, keep: np.ndarray) -> Agents:
+        return Agents(
+            self.boxes[keep],
+            self.velocities[keep],
+            self.labels[keep],
+            self.track_ids[keep],
+            self.future[keep],
+            self.future_valid[keep],
+            None if self.attributes is None else self.attributes[keep],
+        )
 
 
 @dataclass
@@ -169,7 +185,7 @@ class Frame:
     map: MapData
     ego_future: EgoFuture
 
-    def validate(self, source: str = "") -> "Frame":
+    def validate(self, source: str = "") -> Frame:
         """Raise SchemaError naming the field (and ``source``) on shape or NaN violations."""
         where = f" in {source}" if source else ""
         v = self.cameras.num_views
@@ -204,8 +220,10 @@ class Frame:
             check(f"map.lines[{i}]", line, (None, 2))
         for layer, ids in self.map.polygon_ids.items():
             if len(ids) != len(self.map.polygons.get(layer, [])):
-                raise SchemaError(f"frame {self.token}{where}: 'map.polygon_ids[{layer!r}]' has {len(ids)} ids for "
-                                  f"{len(self.map.polygons.get(layer, []))} polygons")
+                raise SchemaError(
+                    f"frame {self.token}{where}: 'map.polygon_ids[{layer!r}]' has {len(ids)} ids for "
+                    f"{len(self.map.polygons.get(layer, []))} polygons"
+                )
         check("ego_future.poses", self.ego_future.poses, (EGO_FUTURE_STEPS, 3))
         check("ego_future.path", self.ego_future.path, (PATH_POINTS, 2))
         check("ego_future.speed", self.ego_future.speed, (SPEED_STEPS,))

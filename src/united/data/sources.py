@@ -18,8 +18,18 @@ import numpy as np
 from shapely.geometry import LineString, Polygon, box
 
 from united.data.geometry import relative_pose, transform_points, wrap_angle
-from united.data.schema import (AGENT_FUTURE_STEPS, EGO_FUTURE_STEPS, FRAME_DT, PATH_POINTS, PATH_SPACING_M,
-                                MAP_CLASSES, SPEED_STEPS, Command, EgoFuture, SchemaError)
+from united.data.schema import (
+    AGENT_FUTURE_STEPS,
+    EGO_FUTURE_STEPS,
+    FRAME_DT,
+    MAP_CLASSES,
+    PATH_POINTS,
+    PATH_SPACING_M,
+    SPEED_STEPS,
+    Command,
+    EgoFuture,
+    SchemaError,
+)
 from united.data.transforms import resize_matrix
 
 log = logging.getLogger(__name__)
@@ -37,6 +47,7 @@ class DataError(SchemaError):
 
 # ---------------------------------------------------------------- safe pickles
 
+
 class SafeUnpickler(pickle.Unpickler):
     """Unpickler that only rebuilds numpy arrays/scalars and plain builtins.
 
@@ -44,13 +55,26 @@ class SafeUnpickler(pickle.Unpickler):
     refused, so a malicious or corrupt file cannot execute anything when it is read."""
 
     _ALLOWED = {
-        ("numpy.core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
-        ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
-        ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy.core.numeric", "_frombuffer"),
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("numpy.core.numeric", "_frombuffer"),
         ("numpy._core.numeric", "_frombuffer"),
-        ("builtins", "list"), ("builtins", "dict"), ("builtins", "tuple"), ("builtins", "set"),
-        ("builtins", "frozenset"), ("builtins", "str"), ("builtins", "bytes"), ("builtins", "int"),
-        ("builtins", "float"), ("builtins", "bool"), ("builtins", "complex"), ("_codecs", "encode"),
+        ("builtins", "list"),
+        ("builtins", "dict"),
+        ("builtins", "tuple"),
+        ("builtins", "set"),
+        ("builtins", "frozenset"),
+        ("builtins", "str"),
+        ("builtins", "bytes"),
+        ("builtins", "int"),
+        ("builtins", "float"),
+        ("builtins", "bool"),
+        ("builtins", "complex"),
+        ("_codecs", "encode"),
         ("collections", "OrderedDict"),
     }
 
@@ -70,6 +94,7 @@ def load_pickle(path: Path):
 
 
 # ---------------------------------------------------------------- small utilities
+
 
 def stable_track_id(token: str) -> int:
     """Map a string track token to a persistent non-negative int64 (same token -> same id, any process)."""
@@ -91,11 +116,13 @@ def window_starts(num_frames: int, window: int, interval: int) -> list[int]:
 def quaternion_to_matrix(q_wxyz) -> np.ndarray:
     """(3, 3) rotation of a unit quaternion given as w, x, y, z."""
     w, x, y, z = np.asarray(q_wxyz, np.float64) / np.linalg.norm(q_wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def rigid(rotation: np.ndarray, translation) -> np.ndarray:
@@ -147,9 +174,9 @@ def _sof_hw(data, path: str) -> tuple[int, int]:
     """(H, W) from the SOF marker of JPEG bytes (bytes or a memoryview)."""
     i = 2
     while i + 9 < len(data) and data[i] == 0xFF:
-        marker, length = data[i + 1], int.from_bytes(data[i + 2:i + 4], "big")
+        marker, length = data[i + 1], int.from_bytes(data[i + 2 : i + 4], "big")
         if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            return int.from_bytes(data[i + 5:i + 7], "big"), int.from_bytes(data[i + 7:i + 9], "big")
+            return int.from_bytes(data[i + 5 : i + 7], "big"), int.from_bytes(data[i + 7 : i + 9], "big")
         i += 2 + length
     raise DataError(f"{path}: no JPEG frame header found")
 
@@ -236,16 +263,20 @@ class ImageReader:
         except DataError as e:
             raise _unreadable(path, field) from e
         if hw is not None and hw != stored_hw:
-            raise DataError(f"{path}: the image of field '{field}' is {hw[0]}x{hw[1]}, the dataset gives "
-                            f"{stored_hw[0]}x{stored_hw[1]}")
+            raise DataError(
+                f"{path}: the image of field '{field}' is {hw[0]}x{hw[1]}, the dataset gives "
+                f"{stored_hw[0]}x{stored_hw[1]}"
+            )
         dst = self.size(stored_hw)
         if self.device == "cuda" and jpeg:
             return _decode_cuda(data, dst, path, field)
         r = decode_scale(stored_hw, dst) if jpeg else 1
         img = _decode(data, _REDUCED_FLAGS.get(r, cv2.IMREAD_COLOR), path, field)
         if r == 1 and img.shape[:2] != stored_hw:
-            raise DataError(f"{path}: the image of field '{field}' is {img.shape[0]}x{img.shape[1]}, the dataset "
-                            f"gives {stored_hw[0]}x{stored_hw[1]}")
+            raise DataError(
+                f"{path}: the image of field '{field}' is {img.shape[0]}x{img.shape[1]}, the dataset "
+                f"gives {stored_hw[0]}x{stored_hw[1]}"
+            )
         if img.shape[:2] != dst:
             big = img.shape[0] > 2 * dst[0] or img.shape[1] > 2 * dst[1]
             img = cv2.resize(img, dst[::-1], interpolation=cv2.INTER_AREA if big else cv2.INTER_LINEAR)
@@ -255,6 +286,7 @@ class ImageReader:
 def _require_cuda_decoder() -> None:
     import torch
     from torchvision.io import decode_jpeg  # noqa: F401  (nvJPEG decoding ships with torchvision)
+
     if not torch.cuda.is_available():
         raise ValueError("option decode_device='cuda' needs a CUDA device; none is available (use 'cpu')")
 
@@ -263,17 +295,25 @@ def _decode_cuda(data: np.ndarray, dst_hw: tuple[int, int], path: str, field: st
     """nvJPEG decode, then (if needed) an antialiased bilinear resize on the GPU; (H, W, 3) uint8 RGB on the host."""
     import torch
     from torchvision.io import ImageReadMode, decode_jpeg
+
     try:
         img = decode_jpeg(torch.from_numpy(data), mode=ImageReadMode.RGB, device="cuda")  # (3, H, W)
     except RuntimeError as e:
         raise _unreadable(path, field) from e
     if tuple(img.shape[1:]) != dst_hw:
-        img = torch.nn.functional.interpolate(img[None].float(), size=dst_hw, mode="bilinear", antialias=True,
-                                              align_corners=False)[0].round_().clamp_(0, 255).to(torch.uint8)
+        img = (
+            torch.nn.functional.interpolate(
+                img[None].float(), size=dst_hw, mode="bilinear", antialias=True, align_corners=False
+            )[0]
+            .round_()
+            .clamp_(0, 255)
+            .to(torch.uint8)
+        )
     return img.permute(1, 2, 0).cpu().numpy()
 
 
 # ---------------------------------------------------------------- ego targets
+
 
 def ego_future(ego2globals: np.ndarray, index: int) -> EgoFuture:
     """Ego targets of frame ``index`` from the scene's 2 Hz poses ``ego2globals`` (N, 4, 4).
@@ -282,7 +322,7 @@ def ego_future(ego2globals: np.ndarray, index: int) -> EgoFuture:
     polyline (origin + all later poses) every 1 m; speed: |displacement| / FRAME_DT over the next 6 steps.
     Steps beyond the end of the log are zero with valid=False."""
     cur = ego2globals[index]
-    later = ego2globals[index + 1:]
+    later = ego2globals[index + 1 :]
     rel = np.stack([relative_pose(m, cur) for m in later]) if len(later) else np.zeros((0, 4, 4))
     xy = rel[:, :2, 3]  # (L, 2)
     yaw = np.arctan2(rel[:, 1, 0], rel[:, 0, 0]) if len(rel) else np.zeros(0)
@@ -304,6 +344,7 @@ def ego_future(ego2globals: np.ndarray, index: int) -> EgoFuture:
 def ego_motion(ego2globals: np.ndarray, times: np.ndarray, index: int) -> tuple[np.ndarray, np.ndarray]:
     """(2,) velocity and (2,) acceleration in the ego frame of ``index`` from neighbouring poses, for
     datasets without a logged ego state: central differences (one-sided at the ends of the log)."""
+
     def velocity(i: int) -> np.ndarray:
         a, b = max(i - 1, 0), min(i + 1, len(ego2globals) - 1)
         if a == b:
@@ -330,8 +371,9 @@ def arc_length_path(track: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np
     if valid.any():
         # np.interp needs increasing s: drop repeated points (ego standing still)
         keep = np.concatenate([[True], step > 1e-6])
-        path[valid] = np.stack([np.interp(q[valid], s[keep], track[keep, 0]),
-                                np.interp(q[valid], s[keep], track[keep, 1])], -1)
+        path[valid] = np.stack(
+            [np.interp(q[valid], s[keep], track[keep, 0]), np.interp(q[valid], s[keep], track[keep, 1])], -1
+        )
     return path, valid
 
 
@@ -351,6 +393,7 @@ def command_from_future(future: EgoFuture) -> Command:
 
 # ---------------------------------------------------------------- agent futures
 
+
 @dataclass
 class TrackFrame:
     """Agents of one 2 Hz frame in world coordinates, for building futures."""
@@ -359,8 +402,9 @@ class TrackFrame:
     centres: np.ndarray  # (N, 2) global x, y
 
 
-def agent_futures(track_ids: np.ndarray, later: list[TrackFrame], global2ego: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def agent_futures(
+    track_ids: np.ndarray, later: list[TrackFrame], global2ego: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(N, 12, 2) future centres in the current ego frame by track id, and their (N, 12) valid mask."""
     n = len(track_ids)
     fut = np.zeros((n, AGENT_FUTURE_STEPS, 2), np.float32)
@@ -377,8 +421,10 @@ def agent_futures(track_ids: np.ndarray, later: list[TrackFrame], global2ego: np
 
 # ---------------------------------------------------------------- map cropping
 
-def crop_lines(lines: list[np.ndarray], labels: list[int], ego2global: np.ndarray,
-               bev_range=DEFAULT_BEV_RANGE) -> tuple[list[np.ndarray], np.ndarray]:
+
+def crop_lines(
+    lines: list[np.ndarray], labels: list[int], ego2global: np.ndarray, bev_range=DEFAULT_BEV_RANGE
+) -> tuple[list[np.ndarray], np.ndarray]:
     """Move global (P, 2) polylines into the ego frame and clip them to ``bev_range`` (x_min, x_max, y_min,
     y_max), MapTR style: a line cut by the range gives one piece per part inside; ped crossings (closed rings)
     are clipped as polygons and stay closed rings."""
@@ -408,8 +454,9 @@ def _parts(geom) -> list:
 def local_polygons(polys: list[Polygon], ego2global: np.ndarray) -> list[np.ndarray]:
     """Exterior rings (K, 2) of global shapely polygons, in the ego frame."""
     g2e = np.linalg.inv(ego2global)
-    return [transform_points(np.asarray(p.exterior.coords)[:, :2], g2e).astype(np.float32)
-            for p in polys if not p.is_empty]
+    return [
+        transform_points(np.asarray(p.exterior.coords)[:, :2], g2e).astype(np.float32) for p in polys if not p.is_empty
+    ]
 
 
 class SkipCounter:

@@ -22,7 +22,7 @@ from shapely.geometry import LineString, MultiLineString, Point, Polygon, box
 from shapely.geometry.polygon import orient
 
 from united.data.geometry import resample_polyline
-from united.data.schema import AGENT_FUTURE_STEPS, MAP_CLASSES, Agents, Frame, MapData
+from united.data.schema import MAP_CLASSES, Agents, Frame, MapData
 
 log = logging.getLogger(__name__)
 
@@ -108,8 +108,9 @@ def clip_element(points: np.ndarray, closed: bool, region: Polygon, num_points: 
     return [resample_polyline(p[:, :2], num_points) for p in pieces]
 
 
-def map_targets(map_data: MapData, bev_range, max_map: int, num_points: int = MAP_POINTS
-                ) -> tuple[dict[str, np.ndarray], int]:
+def map_targets(
+    map_data: MapData, bev_range, max_map: int, num_points: int = MAP_POINTS
+) -> tuple[dict[str, np.ndarray], int]:
     """Padded map arrays (elements clipped to the BEV range and resampled), and how many the cap dropped."""
     region = box(bev_range[0], bev_range[2], bev_range[1], bev_range[3])
     elements, labels = [], []
@@ -132,9 +133,12 @@ def ego_targets(frame: Frame) -> dict[str, np.ndarray]:
     """Planning targets, command and ego status (vx, vy, ax, ay) of the current frame."""
     fut, ego = frame.ego_future, frame.ego
     return {
-        "gt_plan": fut.poses.astype(np.float32), "gt_plan_mask": fut.valid.astype(bool),
-        "gt_path": fut.path.astype(np.float32), "gt_path_mask": fut.path_valid.astype(bool),
-        "gt_speed": fut.speed.astype(np.float32), "gt_speed_mask": fut.speed_valid.astype(bool),
+        "gt_plan": fut.poses.astype(np.float32),
+        "gt_plan_mask": fut.valid.astype(bool),
+        "gt_path": fut.path.astype(np.float32),
+        "gt_path_mask": fut.path_valid.astype(bool),
+        "gt_speed": fut.speed.astype(np.float32),
+        "gt_speed_mask": fut.speed_valid.astype(bool),
         "command": np.int64(ego.command),
         "ego_status": np.concatenate([ego.velocity, ego.acceleration]).astype(np.float32),
     }
@@ -173,5 +177,12 @@ class TargetBuilder:
         self.frames_over[option] += 1
         frames = self.frames_over[option]
         if np.log10(frames).is_integer():
-            log.warning("frame %s exceeds %s=%d (dropped the %d farthest); %d frames / %d elements so far",
-                        frame.token, option, getattr(self, option), n_dropped, frames, self.dropped[option])
+            log.warning(
+                "frame %s exceeds %s=%d (dropped the %d farthest); %d frames / %d elements so far",
+                frame.token,
+                option,
+                getattr(self, option),
+                n_dropped,
+                frames,
+                self.dropped[option],
+            )

@@ -73,8 +73,7 @@ class PhotometricJitter:
 _NORMALIZE_LUT = (np.arange(256, dtype=np.float32)[None] / 255.0 - IMAGENET_MEAN[:, None]) / IMAGENET_STD[:, None]
 
 
-def normalize_images(images: np.ndarray, jitter: np.ndarray | None = None, out: np.ndarray | None = None
-                     ) -> np.ndarray:
+def normalize_images(images: np.ndarray, jitter: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """(V, H, W, 3) uint8 RGB -> (V, 3, H, W) float32 ImageNet-normalised (after the optional jitter factors),
     written into ``out`` when given."""
     channels_first = images.transpose(0, 3, 1, 2)

@@ -19,8 +19,13 @@ from pathlib import Path
 
 N_ROUTES = 220
 PENALTY: dict[str, float] = {  # infraction key -> factor per event
-    "collisions_pedestrian": 0.5, "collisions_vehicle": 0.6, "collisions_layout": 0.65, "red_light": 0.7,
-    "stop_infraction": 0.8, "scenario_timeouts": 0.7, "yield_emergency_vehicle_infractions": 0.7,
+    "collisions_pedestrian": 0.5,
+    "collisions_vehicle": 0.6,
+    "collisions_layout": 0.65,
+    "red_light": 0.7,
+    "stop_infraction": 0.8,
+    "scenario_timeouts": 0.7,
+    "yield_emergency_vehicle_infractions": 0.7,
 }
 # tools/ability_benchmark.py ``Ability``, as in the version whose names match the scenario classes (earlier
 # versions misspelt VehicleOpensDoorTwoWays, MergerIntoSlowTraffic, ParkingCrossingPedestrian and
@@ -28,29 +33,75 @@ PENALTY: dict[str, float] = {  # infraction key -> factor per event
 # official duplicates; membership is all that is used. Only Traffic_Signs overlaps Merging / Emergency_Brake.
 ABILITIES: dict[str, tuple[str, ...]] = {
     "Overtaking": (
-        "Accident", "AccidentTwoWays", "ConstructionObstacle", "ConstructionObstacleTwoWays",
-        "HazardAtSideLaneTwoWays", "HazardAtSideLane", "ParkedObstacleTwoWays", "ParkedObstacle",
-        "VehicleOpensDoorTwoWays"),
+        "Accident",
+        "AccidentTwoWays",
+        "ConstructionObstacle",
+        "ConstructionObstacleTwoWays",
+        "HazardAtSideLaneTwoWays",
+        "HazardAtSideLane",
+        "ParkedObstacleTwoWays",
+        "ParkedObstacle",
+        "VehicleOpensDoorTwoWays",
+    ),
     "Merging": (
-        "CrossingBicycleFlow", "EnterActorFlow", "HighwayExit", "InterurbanActorFlow", "HighwayCutIn",
-        "InterurbanAdvancedActorFlow", "MergerIntoSlowTrafficV2", "MergerIntoSlowTraffic",
-        "NonSignalizedJunctionLeftTurn", "NonSignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurnEnterFlow",
-        "ParkingExit", "SequentialLaneChange", "SignalizedJunctionLeftTurn", "SignalizedJunctionRightTurn",
-        "SignalizedJunctionLeftTurnEnterFlow"),
+        "CrossingBicycleFlow",
+        "EnterActorFlow",
+        "HighwayExit",
+        "InterurbanActorFlow",
+        "HighwayCutIn",
+        "InterurbanAdvancedActorFlow",
+        "MergerIntoSlowTrafficV2",
+        "MergerIntoSlowTraffic",
+        "NonSignalizedJunctionLeftTurn",
+        "NonSignalizedJunctionRightTurn",
+        "NonSignalizedJunctionLeftTurnEnterFlow",
+        "ParkingExit",
+        "SequentialLaneChange",
+        "SignalizedJunctionLeftTurn",
+        "SignalizedJunctionRightTurn",
+        "SignalizedJunctionLeftTurnEnterFlow",
+    ),
     "Emergency_Brake": (
-        "BlockedIntersection", "DynamicObjectCrossing", "HardBreakRoute", "OppositeVehicleTakingPriority",
-        "OppositeVehicleRunningRedLight", "ParkingCutIn", "PedestrianCrossing", "ParkingCrossingPedestrian",
-        "StaticCutIn", "VehicleTurningRoute", "VehicleTurningRoutePedestrian", "ControlLoss"),
+        "BlockedIntersection",
+        "DynamicObjectCrossing",
+        "HardBreakRoute",
+        "OppositeVehicleTakingPriority",
+        "OppositeVehicleRunningRedLight",
+        "ParkingCutIn",
+        "PedestrianCrossing",
+        "ParkingCrossingPedestrian",
+        "StaticCutIn",
+        "VehicleTurningRoute",
+        "VehicleTurningRoutePedestrian",
+        "ControlLoss",
+    ),
     "Give_Way": ("InvadingTurn", "YieldToEmergencyVehicle"),
     "Traffic_Signs": (
-        "BlockedIntersection", "OppositeVehicleTakingPriority", "OppositeVehicleRunningRedLight", "PedestrianCrossing",
-        "VehicleTurningRoute", "VehicleTurningRoutePedestrian", "EnterActorFlow", "CrossingBicycleFlow",
-        "NonSignalizedJunctionLeftTurn", "NonSignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurnEnterFlow",
-        "OppositeVehicleTakingPriority", "OppositeVehicleRunningRedLight", "PedestrianCrossing",
-        "SignalizedJunctionLeftTurn", "SignalizedJunctionRightTurn", "SignalizedJunctionLeftTurnEnterFlow",
-        "T_Junction", "VanillaNonSignalizedTurn", "VanillaSignalizedTurnEncounterGreenLight",
-        "VanillaSignalizedTurnEncounterRedLight", "VanillaNonSignalizedTurnEncounterStopsign",
-        "VehicleTurningRoute", "VehicleTurningRoutePedestrian"),
+        "BlockedIntersection",
+        "OppositeVehicleTakingPriority",
+        "OppositeVehicleRunningRedLight",
+        "PedestrianCrossing",
+        "VehicleTurningRoute",
+        "VehicleTurningRoutePedestrian",
+        "EnterActorFlow",
+        "CrossingBicycleFlow",
+        "NonSignalizedJunctionLeftTurn",
+        "NonSignalizedJunctionRightTurn",
+        "NonSignalizedJunctionLeftTurnEnterFlow",
+        "OppositeVehicleTakingPriority",
+        "OppositeVehicleRunningRedLight",
+        "PedestrianCrossing",
+        "SignalizedJunctionLeftTurn",
+        "SignalizedJunctionRightTurn",
+        "SignalizedJunctionLeftTurnEnterFlow",
+        "T_Junction",
+        "VanillaNonSignalizedTurn",
+        "VanillaSignalizedTurnEncounterGreenLight",
+        "VanillaSignalizedTurnEncounterRedLight",
+        "VanillaNonSignalizedTurnEncounterStopsign",
+        "VehicleTurningRoute",
+        "VehicleTurningRoutePedestrian",
+    ),
 }
 GIVE_WAY_TYPES: tuple[str, ...] = ABILITIES["Give_Way"]
 JUNCTION_MARGIN = 8  # waypoints past the first junction waypoint ("+8 to ensure the ego pass the trigger volume")
@@ -112,8 +163,11 @@ def is_success(record: dict) -> bool:
 def junction_credit(record: dict, fraction: float) -> bool:
     """Traffic_Signs credit: completion beyond the junction and no stop-sign or red-light infraction."""
     inf = record["infractions"]
-    return (record["scores"]["score_route"] / 100.0 > fraction and not inf.get("stop_infraction")
-            and not inf.get("red_light"))
+    return (
+        record["scores"]["score_route"] / 100.0 > fraction
+        and not inf.get("stop_infraction")
+        and not inf.get("red_light")
+    )
 
 
 def route_id(record: dict) -> str:
@@ -121,8 +175,9 @@ def route_id(record: dict) -> str:
     return record["route_id"].split("_")[1]
 
 
-def ability_scores(records: list[dict], route_types: dict[str, str],
-                   junction_fraction: dict[str, float] | None = None) -> dict:
+def ability_scores(
+    records: list[dict], route_types: dict[str, str], junction_fraction: dict[str, float] | None = None
+) -> dict:
     """Success rate (%) per ability and their mean, as tools/ability_benchmark.py.
 
     Every route of ``route_types`` (route id -> scenario type, ``load_route_types``) is matched to the first record
@@ -156,17 +211,28 @@ def ability_scores(records: list[dict], route_types: dict[str, str],
                 uncredited.append(rid)
     rates = {name: 100 * math.fsum(v) / len(v) if v else float("nan") for name, v in values.items()}
     rates["mean"] = math.fsum(rates.values()) / len(ABILITIES)
-    out = {"abilities": rates, "ability_routes": {n: len(v) for n, v in values.items()}, "crashed": crashed,
-           "traffic_signs_without_junction_credit": uncredited, "notes": []}
+    out = {
+        "abilities": rates,
+        "ability_routes": {n: len(v) for n, v in values.items()},
+        "crashed": crashed,
+        "traffic_signs_without_junction_credit": uncredited,
+        "notes": [],
+    }
     if uncredited:
-        out["notes"].append(f"Traffic_Signs: no junction fraction for {len(uncredited)} of "
-                            f"{len(values['Traffic_Signs'])} routes (needs CARLA's route planner); those count "
-                            "their success only, so Traffic_Signs and mean are not the official values")
+        out["notes"].append(
+            f"Traffic_Signs: no junction fraction for {len(uncredited)} of "
+            f"{len(values['Traffic_Signs'])} routes (needs CARLA's route planner); those count "
+            "their success only, so Traffic_Signs and mean are not the official values"
+        )
     return out
 
 
-def bench2drive_scores(records: list[dict], route_types: dict[str, str] | None = None,
-                       junction_fraction: dict[str, float] | None = None, n_routes: int = N_ROUTES) -> dict:
+def bench2drive_scores(
+    records: list[dict],
+    route_types: dict[str, str] | None = None,
+    junction_fraction: dict[str, float] | None = None,
+    n_routes: int = N_ROUTES,
+) -> dict:
     """DS and SR (in %), plus the ability rates of ``ability_scores`` when ``route_types`` is given."""
     ds = sum(route_score(r) for r in records) / n_routes  # route scores are already in 0..100
     out = {"DS": ds, "SR": 100 * sum(map(is_success, records)) / n_routes, "n_records": len(records)}

@@ -20,7 +20,9 @@ from united.metrics.tracking import CenterPointTracker, TrackFrame, nuscenes_tra
 
 
 def _rank() -> int:
-    return torch.distributed.get_rank() if torch.distributed.is_available() and torch.distributed.is_initialized() else 0
+    return (
+        torch.distributed.get_rank() if torch.distributed.is_available() and torch.distributed.is_initialized() else 0
+    )
 
 
 CLASS_CHOICES = ("all", "present")
@@ -64,8 +66,14 @@ class DetectionMAP(Metric):
     def _rows(key, boxes, velocity, labels, scores, valid, attributes) -> torch.Tensor:
         """(Nvalid, 13) float64 rows of one sample."""
         n = int(valid.sum())
-        cols = [key.expand(n, 1), boxes[valid], velocity[valid], labels[valid, None].double(), scores[valid, None],
-                attributes[valid, None]]
+        cols = [
+            key.expand(n, 1),
+            boxes[valid],
+            velocity[valid],
+            labels[valid, None].double(),
+            scores[valid, None],
+            attributes[valid, None],
+        ]
         return torch.cat([c.double() for c in cols], 1)
 
     def update(self, pred: dict, batch: dict) -> None:
@@ -75,14 +83,31 @@ class DetectionMAP(Metric):
         for b, key in enumerate(keys):
             k = key.view(1, 1)
             # predictions' attributes come from the submission rule (-1 here); GT's from the dataset, -1 none
-            self.pred_rows.append(self._rows(k, pred["boxes"][b], pred["velocity"][b], pred["labels"][b],
-                                             pred["scores"][b], pred["mask"][b].bool(),
-                                             torch.full_like(pred["labels"][b], -1)))
-            gt_attributes = batch["gt_attributes"][b] if "gt_attributes" in batch else \
-                torch.full_like(batch["gt_labels"][b], -1)
-            self.gt_rows.append(self._rows(k, batch["gt_boxes"][b], batch["gt_velocity"][b], batch["gt_labels"][b],
-                                           torch.zeros_like(batch["gt_labels"][b], dtype=torch.float64),
-                                           batch["gt_agent_mask"][b].bool(), gt_attributes))
+            self.pred_rows.append(
+                self._rows(
+                    k,
+                    pred["boxes"][b],
+                    pred["velocity"][b],
+                    pred["labels"][b],
+                    pred["scores"][b],
+                    pred["mask"][b].bool(),
+                    torch.full_like(pred["labels"][b], -1),
+                )
+            )
+            gt_attributes = (
+                batch["gt_attributes"][b] if "gt_attributes" in batch else torch.full_like(batch["gt_labels"][b], -1)
+            )
+            self.gt_rows.append(
+                self._rows(
+                    k,
+                    batch["gt_boxes"][b],
+                    batch["gt_velocity"][b],
+                    batch["gt_labels"][b],
+                    torch.zeros_like(batch["gt_labels"][b], dtype=torch.float64),
+                    batch["gt_agent_mask"][b].bool(),
+                    gt_attributes,
+                )
+            )
         self.samples.append(torch.stack([batch["sample_index"].double().cpu(), keys], 1))
 
     def compute(self) -> dict:
@@ -92,10 +117,14 @@ class DetectionMAP(Metric):
             first.setdefault(idx, key)
         preds, gts = dim_zero_cat(self.pred_rows).cpu().numpy(), dim_zero_cat(self.gt_rows).cpu().numpy()
         keys = sorted(first.values())
-        pred_sets = [BoxSet(r[:, 1:8], r[:, 8:10], r[:, 10].astype(np.int64), r[:, 11])
-                     for r in (preds[preds[:, 0] == k] for k in keys)]
-        gt_sets = [BoxSet(r[:, 1:8], r[:, 8:10], r[:, 10].astype(np.int64), attributes=r[:, 12].astype(np.int64))
-                   for r in (gts[gts[:, 0] == k] for k in keys)]
+        pred_sets = [
+            BoxSet(r[:, 1:8], r[:, 8:10], r[:, 10].astype(np.int64), r[:, 11])
+            for r in (preds[preds[:, 0] == k] for k in keys)
+        ]
+        gt_sets = [
+            BoxSet(r[:, 1:8], r[:, 8:10], r[:, 10].astype(np.int64), attributes=r[:, 12].astype(np.int64))
+            for r in (gts[gts[:, 0] == k] for k in keys)
+        ]
         res = nuscenes_detection(pred_sets, gt_sets)
         if self.classes == "present":
             cfg = DetectionConfig()
@@ -121,9 +150,14 @@ class OpenLoopPlanning(Metric):
         np_ = lambda k: batch[k].detach().cpu().numpy()  # noqa: E731
         for b in range(plan.shape[0]):
             valid = np_("gt_agent_mask")[b]
-            res = planning_errors(plan[b].detach().cpu().double().numpy(), np_("gt_plan")[b], np_("gt_plan_mask")[b],
-                                  np_("gt_boxes")[b][valid], np_("gt_agent_future")[b][valid],
-                                  np_("gt_agent_future_mask")[b][valid])
+            res = planning_errors(
+                plan[b].detach().cpu().double().numpy(),
+                np_("gt_plan")[b],
+                np_("gt_plan_mask")[b],
+                np_("gt_boxes")[b][valid],
+                np_("gt_agent_future")[b][valid],
+                np_("gt_agent_future_mask")[b][valid],
+            )
             if res is not None:
                 self.l2_sum += torch.as_tensor(res[0], dtype=torch.float64, device=self.l2_sum.device)
                 self.collision_sum += torch.as_tensor(res[1], dtype=torch.float64, device=self.l2_sum.device)
@@ -186,9 +220,17 @@ class MapAP(SampleListMetric):
         """``pred``: ``points`` (B,N,P,2), ``scores`` (B,N), ``labels`` (B,N); GT from the batch contract."""
         for b, token in enumerate(batch["token"]):
             gt = _np(batch["gt_map_mask"][b]).astype(bool)
-            self.add(token, {"pred": {"lines": _np(pred["points"][b]), "scores": _np(pred["scores"][b]),
-                                      "labels": _np(pred["labels"][b])},
-                             "gt": {"lines": _np(batch["gt_map_points"][b])[gt], "labels": _np(batch["gt_map_labels"][b])[gt]}})
+            self.add(
+                token,
+                {
+                    "pred": {
+                        "lines": _np(pred["points"][b]),
+                        "scores": _np(pred["scores"][b]),
+                        "labels": _np(pred["labels"][b]),
+                    },
+                    "gt": {"lines": _np(batch["gt_map_points"][b])[gt], "labels": _np(batch["gt_map_labels"][b])[gt]},
+                },
+            )
 
     def evaluate(self, records: list[dict]) -> dict:
         res = chamfer_map_ap([r["pred"] for r in records], [r["gt"] for r in records])
@@ -211,12 +253,19 @@ class MotionMetric(SampleListMetric):
         for b, token in enumerate(batch["token"]):
             keep = _np(det["scores"][b]) >= self.score_threshold
             gt = _np(batch["gt_agent_mask"][b]).astype(bool)
-            self.add(token, {
-                "pred_boxes": _np(det["boxes"][b])[keep], "pred_scores": _np(det["scores"][b])[keep],
-                "pred_labels": _np(det["labels"][b])[keep], "pred_trajs": _np(motion["trajs"][b])[keep],
-                "gt_boxes": _np(batch["gt_boxes"][b])[gt], "gt_labels": _np(batch["gt_labels"][b])[gt],
-                "gt_future": _np(batch["gt_agent_future"][b])[gt],
-                "gt_future_mask": _np(batch["gt_agent_future_mask"][b])[gt]})
+            self.add(
+                token,
+                {
+                    "pred_boxes": _np(det["boxes"][b])[keep],
+                    "pred_scores": _np(det["scores"][b])[keep],
+                    "pred_labels": _np(det["labels"][b])[keep],
+                    "pred_trajs": _np(motion["trajs"][b])[keep],
+                    "gt_boxes": _np(batch["gt_boxes"][b])[gt],
+                    "gt_labels": _np(batch["gt_labels"][b])[gt],
+                    "gt_future": _np(batch["gt_agent_future"][b])[gt],
+                    "gt_future_mask": _np(batch["gt_agent_future_mask"][b])[gt],
+                },
+            )
 
     def evaluate(self, records: list[dict]) -> dict:
         res = motion_metrics(records)
@@ -238,11 +287,19 @@ class TrackingAMOTA(SampleListMetric):
                 self.tracker.reset()
                 self.scene = batch["scene"][b]
             ego2global, timestamp = _np(batch["ego2global"][b, -1]), float(_np(batch["timestamp"][b, -1]))
-            pred = self.tracker.update(BoxSet(_np(det["boxes"][b]), _np(det["velocity"][b]), _np(det["labels"][b]),
-                                              _np(det["scores"][b])), ego2global, timestamp)
+            pred = self.tracker.update(
+                BoxSet(_np(det["boxes"][b]), _np(det["velocity"][b]), _np(det["labels"][b]), _np(det["scores"][b])),
+                ego2global,
+                timestamp,
+            )
             gt = _np(batch["gt_agent_mask"][b]).astype(bool)
-            gt_set = BoxSet(_np(batch["gt_boxes"][b])[gt], _np(batch["gt_velocity"][b])[gt],
-                            _np(batch["gt_labels"][b])[gt], None, _np(batch["gt_track_ids"][b])[gt])
+            gt_set = BoxSet(
+                _np(batch["gt_boxes"][b])[gt],
+                _np(batch["gt_velocity"][b])[gt],
+                _np(batch["gt_labels"][b])[gt],
+                None,
+                _np(batch["gt_track_ids"][b])[gt],
+            )
             self.add(token, {"frame": TrackFrame(batch["scene"][b], timestamp, ego2global, pred, gt_set)})
 
     def evaluate(self, records: list[dict]) -> dict:
@@ -276,5 +333,7 @@ class PathSpeedErrors(Metric):
         self.speed_count += speed_mask.sum()
 
     def compute(self) -> dict:
-        return {"path_l2": self.path_sum / self.path_count.clamp(min=1),
-                "speed_mae": self.speed_sum / self.speed_count.clamp(min=1)}
+        return {
+            "path_l2": self.path_sum / self.path_count.clamp(min=1),
+            "speed_mae": self.speed_sum / self.speed_count.clamp(min=1),
+        }

@@ -20,8 +20,16 @@ import numpy as np
 from united.data.schema import AGENT_CLASSES
 
 NUSC_CLASS_RANGE: dict[str, float] = {
-    "car": 50.0, "truck": 50.0, "bus": 50.0, "trailer": 50.0, "construction_vehicle": 50.0,
-    "pedestrian": 40.0, "motorcycle": 40.0, "bicycle": 40.0, "traffic_cone": 30.0, "barrier": 30.0,
+    "car": 50.0,
+    "truck": 50.0,
+    "bus": 50.0,
+    "trailer": 50.0,
+    "construction_vehicle": 50.0,
+    "pedestrian": 40.0,
+    "motorcycle": 40.0,
+    "bicycle": 40.0,
+    "traffic_cone": 30.0,
+    "barrier": 30.0,
 }
 TP_METRICS: tuple[str, ...] = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
 # TP errors the devkit leaves undefined (NaN) per class.
@@ -31,15 +39,29 @@ NAN_TP_METRICS: dict[str, tuple[str, ...]] = {
 }
 N_RECALL = 101  # recall interpolation points of the devkit
 # nuscenes-devkit eval/detection/constants.py ATTRIBUTE_NAMES
-ATTRIBUTES: tuple[str, ...] = ("pedestrian.moving", "pedestrian.sitting_lying_down", "pedestrian.standing",
-                               "cycle.with_rider", "cycle.without_rider", "vehicle.moving", "vehicle.parked",
-                               "vehicle.stopped")
+ATTRIBUTES: tuple[str, ...] = (
+    "pedestrian.moving",
+    "pedestrian.sitting_lying_down",
+    "pedestrian.standing",
+    "cycle.with_rider",
+    "cycle.without_rider",
+    "vehicle.moving",
+    "vehicle.parked",
+    "vehicle.stopped",
+)
 # (stopped, moving) attribute per class of mmdet3d's / BEVFormer's submissions; None: no attribute
-_RULE = {"car": ("vehicle.parked", "vehicle.moving"), "truck": ("vehicle.parked", "vehicle.moving"),
-         "trailer": ("vehicle.parked", "vehicle.moving"), "construction_vehicle": ("vehicle.parked", "vehicle.moving"),
-         "bus": ("vehicle.stopped", "vehicle.moving"), "pedestrian": ("pedestrian.standing", "pedestrian.moving"),
-         "motorcycle": ("cycle.without_rider", "cycle.with_rider"),
-         "bicycle": ("cycle.without_rider", "cycle.with_rider"), "traffic_cone": (None, None), "barrier": (None, None)}
+_RULE = {
+    "car": ("vehicle.parked", "vehicle.moving"),
+    "truck": ("vehicle.parked", "vehicle.moving"),
+    "trailer": ("vehicle.parked", "vehicle.moving"),
+    "construction_vehicle": ("vehicle.parked", "vehicle.moving"),
+    "bus": ("vehicle.stopped", "vehicle.moving"),
+    "pedestrian": ("pedestrian.standing", "pedestrian.moving"),
+    "motorcycle": ("cycle.without_rider", "cycle.with_rider"),
+    "bicycle": ("cycle.without_rider", "cycle.with_rider"),
+    "traffic_cone": (None, None),
+    "barrier": (None, None),
+}
 MOVING_SPEED = 0.2  # m/s
 _RULE_INDEX = np.array([[-1 if a is None else ATTRIBUTES.index(a) for a in _RULE[c]] for c in AGENT_CLASSES])
 
@@ -82,23 +104,32 @@ class BoxSet:
         if self.attributes is not None:
             self.attributes = np.asarray(self.attributes, np.int64).reshape(n)
             if n and (self.attributes.min() < -1 or self.attributes.max() >= len(ATTRIBUTES)):
-                raise ValueError(f"BoxSet.attributes must index ATTRIBUTES (or be -1), got "
-                                 f"{sorted(set(self.attributes.tolist()))}")
+                raise ValueError(
+                    f"BoxSet.attributes must index ATTRIBUTES (or be -1), got {sorted(set(self.attributes.tolist()))}"
+                )
         if n and (self.labels.min() < 0 or self.labels.max() >= len(AGENT_CLASSES)):
-            raise ValueError(f"BoxSet.labels must index AGENT_CLASSES (0..{len(AGENT_CLASSES) - 1}), got "
-                             f"{sorted(set(self.labels.tolist()))}")
+            raise ValueError(
+                f"BoxSet.labels must index AGENT_CLASSES (0..{len(AGENT_CLASSES) - 1}), got "
+                f"{sorted(set(self.labels.tolist()))}"
+            )
         if n and np.any(self.boxes[:, 3:6] <= 0):
             raise ValueError("BoxSet.boxes: sizes l, w, h must be > 0")
 
     def __len__(self) -> int:
         return len(self.boxes)
 
-    def select(self, keep: np.ndarray) -> "BoxSet":
+    def select(self, keep: np.ndarray) -> BoxSet:
         opt = lambda a: None if a is None else a[keep]  # noqa: E731
-        return BoxSet(self.boxes[keep], self.velocity[keep], self.labels[keep], opt(self.scores), opt(self.track_ids),
-                      opt(self.attributes))
+        return BoxSet(
+            self.boxes[keep],
+            self.velocity[keep],
+            self.labels[keep],
+            opt(self.scores),
+            opt(self.track_ids),
+            opt(self.attributes),
+        )
 
-    def within_class_range(self, class_range: dict[str, float]) -> "BoxSet":
+    def within_class_range(self, class_range: dict[str, float]) -> BoxSet:
         """Drop boxes beyond their class range (xy distance to the ego origin), as ``filter_eval_boxes``."""
         max_dist = np.array([class_range[c] for c in AGENT_CLASSES])[self.labels]
         return self.select(np.hypot(self.boxes[:, 0], self.boxes[:, 1]) < max_dist)
@@ -126,7 +157,7 @@ class MetricCurve:
     errors: dict[str, np.ndarray]  # TP metric -> (101,)
 
     @classmethod
-    def no_predictions(cls) -> "MetricCurve":
+    def no_predictions(cls) -> MetricCurve:
         return cls(np.zeros(N_RECALL), np.zeros(N_RECALL), {m: np.ones(N_RECALL) for m in TP_METRICS})
 
     @property
@@ -161,8 +192,13 @@ def _flatten(samples: list[BoxSet], cls: int) -> tuple[np.ndarray, BoxSet]:
     parts = [s.select(s.labels == cls) for s in samples]
     cat = lambda key: np.concatenate([getattr(p, key) for p in parts])  # noqa: E731
     attributes = np.concatenate([np.full(len(p), -1) if p.attributes is None else p.attributes for p in parts])
-    flat = BoxSet(cat("boxes"), cat("velocity"), cat("labels"), None if samples[0].scores is None else cat("scores"),
-                  attributes=attributes)
+    flat = BoxSet(
+        cat("boxes"),
+        cat("velocity"),
+        cat("labels"),
+        None if samples[0].scores is None else cat("scores"),
+        attributes=attributes,
+    )
     return sample_idx.astype(np.int64), flat
 
 
@@ -204,21 +240,20 @@ def _curves(pred: BoxSet, gt_matched: BoxSet, is_tp: np.ndarray, n_gt: int, name
         "scale_err": 1 - scale_iou(gt_matched.boxes[:, 3:6], p.boxes[:, 3:6]),
         "orient_err": np.abs(angle_diff(gt_matched.boxes[:, 6], p.boxes[:, 6], period)),
         # 1 - attr_acc; the devkit's attr_acc is NaN for GT without attribute
-        "attr_err": np.where(gt_matched.attributes >= 0, (gt_matched.attributes != p.attributes).astype(float),
-                             np.nan),
+        "attr_err": np.where(gt_matched.attributes >= 0, (gt_matched.attributes != p.attributes).astype(float), np.nan),
     }
     errors = {m: np.interp(confidence[::-1], p.scores[::-1], cummean(v)[::-1])[::-1] for m, v in raw.items()}
     return MetricCurve(precision, confidence, errors)
 
 
 def calc_ap(curve: MetricCurve, min_recall: float, min_precision: float) -> float:
-    prec = curve.precision[round(100 * min_recall) + 1:] - min_precision  # drop the min-recall bin
+    prec = curve.precision[round(100 * min_recall) + 1 :] - min_precision  # drop the min-recall bin
     return float(np.mean(np.clip(prec, 0, None))) / (1.0 - min_precision)
 
 
 def calc_tp(curve: MetricCurve, min_recall: float, metric: str) -> float:
     first, last = round(100 * min_recall) + 1, curve.max_recall_ind
-    return 1.0 if last < first else float(np.mean(curve.errors[metric][first:last + 1]))
+    return 1.0 if last < first else float(np.mean(curve.errors[metric][first : last + 1]))
 
 
 def _check_inputs(preds: list[BoxSet], gts: list[BoxSet], cfg: DetectionConfig) -> None:
@@ -228,8 +263,9 @@ def _check_inputs(preds: list[BoxSet], gts: list[BoxSet], cfg: DetectionConfig) 
         if p.scores is None:
             raise ValueError(f"nuscenes_detection: predictions of sample {i} have no scores")
         if len(p) > cfg.max_boxes_per_sample:
-            raise ValueError(f"nuscenes_detection: sample {i} has {len(p)} boxes > max_boxes_per_sample "
-                             f"{cfg.max_boxes_per_sample}")
+            raise ValueError(
+                f"nuscenes_detection: sample {i} has {len(p)} boxes > max_boxes_per_sample {cfg.max_boxes_per_sample}"
+            )
 
 
 def nuscenes_detection(preds: list[BoxSet], gts: list[BoxSet], cfg: DetectionConfig = DetectionConfig()) -> dict:
@@ -245,8 +281,9 @@ def nuscenes_detection(preds: list[BoxSet], gts: list[BoxSet], cfg: DetectionCon
         curves = {th: accumulate(preds, gts, cls, th) for th in cfg.dist_ths}
         ap[name] = {th: calc_ap(c, cfg.min_recall, cfg.min_precision) for th, c in curves.items()}
         tp_curve = curves[cfg.dist_th_tp] if cfg.dist_th_tp in curves else accumulate(preds, gts, cls, cfg.dist_th_tp)
-        label_tp[name] = {m: np.nan if m in NAN_TP_METRICS.get(name, ()) else calc_tp(tp_curve, cfg.min_recall, m)
-                          for m in TP_METRICS}
+        label_tp[name] = {
+            m: np.nan if m in NAN_TP_METRICS.get(name, ()) else calc_tp(tp_curve, cfg.min_recall, m) for m in TP_METRICS
+        }
     m_ap = float(np.mean([np.mean(list(d.values())) for d in ap.values()]))  # absent classes count as AP 0
     tp_errors = {m: float(np.nanmean([label_tp[c][m] for c in AGENT_CLASSES])) for m in TP_METRICS}
     tp_scores = {m: max(0.0, 1.0 - e) for m, e in tp_errors.items()}

@@ -25,7 +25,11 @@ def chamfer_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _resample(lines: np.ndarray) -> np.ndarray:
-    return np.stack([resample_polyline(line, EVAL_POINTS) for line in lines]) if len(lines) else np.zeros((0, EVAL_POINTS, 2))
+    return (
+        np.stack([resample_polyline(line, EVAL_POINTS) for line in lines])
+        if len(lines)
+        else np.zeros((0, EVAL_POINTS, 2))
+    )
 
 
 def average_precision_area(tp: np.ndarray, n_gt: int) -> float:

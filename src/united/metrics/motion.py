@@ -60,6 +60,10 @@ def motion_metrics(samples: list[dict], dist_th: float = 2.0, miss_th: float = 2
                     ade.append(a), fde.append(f), worst.append(w)
                     hits += f < miss_th
         mean = lambda x: float(np.mean(x)) if x else float("nan")  # noqa: E731
-        out[group] = {"minADE": mean(ade), "minFDE": mean(fde), "MR": mean([w > miss_th for w in worst]),
-                      "EPA": (hits - 0.5 * n_fp) / n_gt if n_gt else float("nan")}
+        out[group] = {
+            "minADE": mean(ade),
+            "minFDE": mean(fde),
+            "MR": mean([w > miss_th for w in worst]),
+            "EPA": (hits - 0.5 * n_fp) / n_gt if n_gt else float("nan"),
+        }
     return out

@@ -38,8 +38,9 @@ def ego_boxes(traj: np.ndarray) -> np.ndarray:
     return out
 
 
-def collides(traj: np.ndarray, agent_boxes: np.ndarray, agent_future: np.ndarray, agent_valid: np.ndarray
-             ) -> np.ndarray:
+def collides(
+    traj: np.ndarray, agent_boxes: np.ndarray, agent_future: np.ndarray, agent_valid: np.ndarray
+) -> np.ndarray:
     """(T,) bool: ego box at step t intersects an agent box at its step-t centre (agent_future (Na, T', 2))."""
     ego = [Polygon(p) for p in box_polygon_xy(ego_boxes(traj))]
     hit = np.zeros(len(traj), bool)
@@ -54,8 +55,14 @@ def collides(traj: np.ndarray, agent_boxes: np.ndarray, agent_future: np.ndarray
     return hit
 
 
-def planning_errors(pred: np.ndarray, gt: np.ndarray, gt_mask: np.ndarray, agent_boxes: np.ndarray,
-                    agent_future: np.ndarray, agent_future_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def planning_errors(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    gt_mask: np.ndarray,
+    agent_boxes: np.ndarray,
+    agent_future: np.ndarray,
+    agent_future_mask: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray] | None:
     """Per-step L2 (6,) and collision flags (6,) of one sample, or None when its GT is incomplete."""
     if pred.shape[0] < STEPS or gt.shape[0] < STEPS:
         raise ValueError(f"planning_errors: need >= {STEPS} steps, got pred {pred.shape} gt {gt.shape}")
@@ -75,7 +82,10 @@ def summarise(l2: np.ndarray, collision: np.ndarray) -> dict[str, float]:
     out = {}
     for sec, k in SECONDS.items():
         out[f"l2_at_{sec}s"], out[f"collision_at_{sec}s"] = float(step_l2[k]), float(step_col[k])
-        out[f"l2_avg_{sec}s"], out[f"collision_avg_{sec}s"] = float(step_l2[:k + 1].mean()), float(step_col[:k + 1].mean())
+        out[f"l2_avg_{sec}s"], out[f"collision_avg_{sec}s"] = (
+            float(step_l2[: k + 1].mean()),
+            float(step_col[: k + 1].mean()),
+        )
     out["l2_avg"] = float(np.mean([out[f"l2_avg_{s}s"] for s in SECONDS]))
     out["collision_avg"] = float(np.mean([out[f"collision_avg_{s}s"] for s in SECONDS]))
     return out

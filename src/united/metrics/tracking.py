@@ -24,8 +24,16 @@ from united.metrics.detection import NUSC_CLASS_RANGE, BoxSet
 TRACKING_CLASSES: tuple[str, ...] = ("bicycle", "bus", "car", "motorcycle", "pedestrian", "trailer", "truck")
 # CenterPoint's per-class association radius (m) on nuScenes; static classes get 1 m (our choice).
 CENTERPOINT_MAX_DIST: dict[str, float] = {
-    "car": 4.0, "truck": 4.0, "bus": 5.5, "trailer": 3.0, "construction_vehicle": 4.0, "pedestrian": 1.0,
-    "motorcycle": 13.0, "bicycle": 3.0, "traffic_cone": 1.0, "barrier": 1.0,
+    "car": 4.0,
+    "truck": 4.0,
+    "bus": 5.5,
+    "trailer": 3.0,
+    "construction_vehicle": 4.0,
+    "pedestrian": 1.0,
+    "motorcycle": 13.0,
+    "bicycle": 3.0,
+    "traffic_cone": 1.0,
+    "barrier": 1.0,
 }
 
 
@@ -139,8 +147,9 @@ def _interpolate(track_frames: dict[float, list[_Box]]) -> None:
                 right = next(k for k, u in enumerate(times) if u > t)
                 (tl, left), (tr, rb) = track[right - 1], track[right]
                 r = (tr - t) / (tr - tl)
-                track_frames[t].append(_Box((1 - r) * left.xy + r * rb.xy, rb.label, rb.track_id,
-                                            (1 - r) * left.score + r * rb.score))
+                track_frames[t].append(
+                    _Box((1 - r) * left.xy + r * rb.xy, rb.label, rb.track_id, (1 - r) * left.score + r * rb.score)
+                )
 
 
 def _scene_tracks(frames: list[TrackFrame], which: str) -> dict[str, dict[float, list[_Box]]]:
@@ -178,12 +187,18 @@ class _ClassEvaluation:
             acc, frame_id = mm.MOTAccumulator(), 0
             for t, gt_boxes in frames.items():
                 g = [b for b in gt_boxes if b.label == self.cls]
-                p = [b for b in self.pred[scene].get(t, []) if b.label == self.cls
-                     and (threshold is None or b.score >= threshold)]
+                p = [
+                    b
+                    for b in self.pred[scene].get(t, [])
+                    if b.label == self.cls and (threshold is None or b.score >= threshold)
+                ]
                 if not g and not p:
                     continue
-                dist = np.linalg.norm(np.array([b.xy for b in g])[:, None] - np.array([b.xy for b in p])[None],
-                                      axis=-1) if g and p else np.ones((0, 0))
+                dist = (
+                    np.linalg.norm(np.array([b.xy for b in g])[:, None] - np.array([b.xy for b in p])[None], axis=-1)
+                    if g and p
+                    else np.ones((0, 0))
+                )
                 dist[dist >= self.cfg.dist_th_tp] = np.nan
                 acc.update([b.track_id for b in g], [b.track_id for b in p], dist, frameid=frame_id)
                 if threshold is None:
@@ -234,9 +249,14 @@ class _ClassEvaluation:
 def nuscenes_tracking(frames: list[TrackFrame], cfg: TrackingConfig = TrackingConfig()) -> dict:
     """AMOTA and AMOTP (mean over the tracking classes that have GT) plus the per-class values."""
     gt, pred = _scene_tracks(frames, "gt"), _scene_tracks(frames, "pred")
-    per_class = {name: _ClassEvaluation(gt, pred, AGENT_CLASSES.index(name), cfg).amota_amotp()
-                 for name in TRACKING_CLASSES}
+    per_class = {
+        name: _ClassEvaluation(gt, pred, AGENT_CLASSES.index(name), cfg).amota_amotp() for name in TRACKING_CLASSES
+    }
     amota = [v[0] for v in per_class.values()]
     amotp = [v[1] for v in per_class.values()]
-    return {"AMOTA": float(np.nanmean(amota)), "AMOTP": float(np.nanmean(amotp)),
-            "label_amota": {c: v[0] for c, v in per_class.items()}, "label_amotp": {c: v[1] for c, v in per_class.items()}}
+    return {
+        "AMOTA": float(np.nanmean(amota)),
+        "AMOTP": float(np.nanmean(amotp)),
+        "label_amota": {c: v[0] for c, v in per_class.items()},
+        "label_amotp": {c: v[1] for c, v in per_class.items()},
+    }

@@ -20,14 +20,16 @@ class FPN(nn.Module):
         self.lateral = nn.ModuleList(nn.Conv2d(c, out_dim, 1) for c in in_channels)
         self.output = nn.ModuleList(nn.Conv2d(out_dim, out_dim, 3, padding=1) for _ in in_channels)
         # Levels beyond the backbone stages (RetinaNet P6-style) come from the coarsest FPN output.
-        self.extra = nn.ModuleList(nn.Conv2d(out_dim, out_dim, 3, stride=2, padding=1)
-                                   for _ in range(num_levels - len(in_channels)))
+        self.extra = nn.ModuleList(
+            nn.Conv2d(out_dim, out_dim, 3, stride=2, padding=1) for _ in range(num_levels - len(in_channels))
+        )
 
     def forward(self, feats: list[torch.Tensor]) -> list[torch.Tensor]:
         laterals = [conv(f) for conv, f in zip(self.lateral, feats)]
         for i in range(len(laterals) - 1, 0, -1):  # coarse -> fine
-            laterals[i - 1] = laterals[i - 1] + F.interpolate(laterals[i], size=laterals[i - 1].shape[-2:],
-                                                              mode="nearest")
+            laterals[i - 1] = laterals[i - 1] + F.interpolate(
+                laterals[i], size=laterals[i - 1].shape[-2:], mode="nearest"
+            )
         outs = [conv(x) for conv, x in zip(self.output, laterals)]
         for conv in self.extra:
             outs.append(conv(outs[-1]))
@@ -42,24 +44,32 @@ WEIGHT_SUFFIXES = (".safetensors", ".pth", ".pt", ".bin")
 
 
 def _hint(name: str) -> str:
-    return (f"point at a local weights file with backbone.pretrained=/path/to/{name}.safetensors (or .pth: a timm "
-            f"or torchvision state dict of {name}), or train from scratch with backbone.pretrained=false")
+    return (
+        f"point at a local weights file with backbone.pretrained=/path/to/{name}.safetensors (or .pth: a timm "
+        f"or torchvision state dict of {name}), or train from scratch with backbone.pretrained=false"
+    )
 
 
 def imagenet_overlay(name: str) -> dict:
     """timm ``pretrained_cfg_overlay`` for timm's default ImageNet weights of ``name``: the hub cache when they are
     there, else a download; PretrainedWeightsError at once when the hub cannot be reached."""
     from huggingface_hub import constants, try_to_load_from_cache
+
     repo = timm.models.get_pretrained_cfg(name).hf_hub_id
-    cached = [c for c in (try_to_load_from_cache(repo, f) for f in ("model.safetensors", "pytorch_model.bin"))
-              if isinstance(c, str)]
+    cached = [
+        c
+        for c in (try_to_load_from_cache(repo, f) for f in ("model.safetensors", "pytorch_model.bin"))
+        if isinstance(c, str)
+    ]
     if cached:
         return {"file": cached[0]}
     try:  # one name lookup instead of the hub client's minute of retries when offline
         socket.getaddrinfo(urlparse(constants.ENDPOINT).hostname, 443)
     except OSError as e:
-        raise PretrainedWeightsError(f"backbone.pretrained=true: timm's ImageNet weights of {name} ({repo}) are not "
-                                     f"cached and cannot be downloaded ({e}); {_hint(name)}") from e
+        raise PretrainedWeightsError(
+            f"backbone.pretrained=true: timm's ImageNet weights of {name} ({repo}) are not "
+            f"cached and cannot be downloaded ({e}); {_hint(name)}"
+        ) from e
     return {}
 
 
@@ -68,10 +78,12 @@ def load_weights_file(body: nn.Module, path: str, name: str) -> None:
     tensor of the body must be in the file (a classifier head there is ignored)."""
     file = Path(path)
     if not file.is_file() or not file.name.endswith(WEIGHT_SUFFIXES):
-        raise PretrainedWeightsError(f"backbone.pretrained={path}: no such weights file ({', '.join(WEIGHT_SUFFIXES)})"
-                                     f"; {_hint(name)}")
+        raise PretrainedWeightsError(
+            f"backbone.pretrained={path}: no such weights file ({', '.join(WEIGHT_SUFFIXES)}); {_hint(name)}"
+        )
     if file.suffix == ".safetensors":
         from safetensors.torch import load_file
+
         state = load_file(str(file))
     else:
         state = torch.load(file, map_location="cpu", weights_only=True)
@@ -81,8 +93,10 @@ def load_weights_file(body: nn.Module, path: str, name: str) -> None:
     except RuntimeError as e:  # shape mismatches
         raise PretrainedWeightsError(f"backbone.pretrained={path}: not a {name} state dict ({e}); {_hint(name)}") from e
     if missing:
-        raise PretrainedWeightsError(f"backbone.pretrained={path}: not a {name} state dict, {len(missing)} tensors "
-                                     f"missing (first: {', '.join(missing[:3])}); {_hint(name)}")
+        raise PretrainedWeightsError(
+            f"backbone.pretrained={path}: not a {name} state dict, {len(missing)} tensors "
+            f"missing (first: {', '.join(missing[:3])}); {_hint(name)}"
+        )
 
 
 class ImageBackbone(nn.Module):
@@ -93,18 +107,27 @@ class ImageBackbone(nn.Module):
     stride-2 levels are appended. `pretrained`: False (from scratch, the CPU default), True (timm's ImageNet
     weights, see ``imagenet_overlay``) or the path of a local weights file (``load_weights_file``)."""
 
-    def __init__(self, name: str = "resnet34", pretrained: bool | str = False, out_indices=(1, 2, 3, 4),
-                 out_dim: int = 256, num_levels: int = 4):
+    def __init__(
+        self,
+        name: str = "resnet34",
+        pretrained: bool | str = False,
+        out_indices=(1, 2, 3, 4),
+        out_dim: int = 256,
+        num_levels: int = 4,
+    ):
         super().__init__()
         if num_levels < 1 or not out_indices:
-            raise ValueError(f"ImageBackbone: need num_levels >= 1 and non-empty out_indices, got "
-                             f"num_levels={num_levels}, out_indices={out_indices}")
+            raise ValueError(
+                f"ImageBackbone: need num_levels >= 1 and non-empty out_indices, got "
+                f"num_levels={num_levels}, out_indices={out_indices}"
+            )
         indices = tuple(out_indices)[-num_levels:]
         hub = pretrained is True
         overlay = imagenet_overlay(name) if hub else None
         try:
-            self.body = timm.create_model(name, features_only=True, pretrained=hub, pretrained_cfg_overlay=overlay,
-                                          out_indices=indices)
+            self.body = timm.create_model(
+                name, features_only=True, pretrained=hub, pretrained_cfg_overlay=overlay, out_indices=indices
+            )
         except OSError as e:  # the hub client's errors
             raise PretrainedWeightsError(f"backbone.pretrained=true: {e}; {_hint(name)}") from e
         if pretrained not in (True, False, None):

@@ -21,8 +21,9 @@ def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch
 
 def mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
     """Linear-ReLU-LayerNorm-Linear, the small MLP used by embeddings and heads (SparseDrive linear_relu_ln)."""
-    return nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(inplace=True), nn.LayerNorm(hidden),
-                         nn.Linear(hidden, out_dim))
+    return nn.Sequential(
+        nn.Linear(in_dim, hidden), nn.ReLU(inplace=True), nn.LayerNorm(hidden), nn.Linear(hidden, out_dim)
+    )
 
 
 class Tokens(NamedTuple):
@@ -49,21 +50,22 @@ class Attention(nn.Module):
         nn.init.zeros_(self.qkv.bias)
         nn.init.zeros_(self.proj.bias)
 
-    def forward(self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
-                valid: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, valid: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """query (B, N, C), key / value (B, M, C) -> (B, N, C); a key passed as the query itself is projected
         together with it (one matmul)."""
         c = query.shape[-1]
         w, b = self.qkv.weight, self.qkv.bias
         if key is query:
-            q, k = F.linear(query, w[:2 * c], b[:2 * c]).chunk(2, dim=-1)
+            q, k = F.linear(query, w[: 2 * c], b[: 2 * c]).chunk(2, dim=-1)
         else:
-            q, k = F.linear(query, w[:c], b[:c]), F.linear(key, w[c:2 * c], b[c:2 * c])
-        v = F.linear(value, w[2 * c:], b[2 * c:])
+            q, k = F.linear(query, w[:c], b[:c]), F.linear(key, w[c : 2 * c], b[c : 2 * c])
+        v = F.linear(value, w[2 * c :], b[2 * c :])
         q, k, v = (t.unflatten(-1, (self.num_heads, -1)).transpose(1, 2) for t in (q, k, v))  # (B, heads, ., D)
         mask, has_key = None, None
         if valid is not None:
-            has_key = valid.any(dim=1)                                                  # (B,)
+            has_key = valid.any(dim=1)  # (B,)
             mask = (valid | ~has_key[:, None])[:, None, None]  # unmask empty rows, zero them below
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask).transpose(1, 2).flatten(2)
         out = self.proj(out)
@@ -88,8 +90,16 @@ class DecoderBlock(nn.Module):
         self.sublayers = ("cross_attn",) * temporal + ("attn", "spatial_attn", "mlp")
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(dim, 3 * len(self.sublayers) * dim))
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor, task_index: torch.Tensor, pos: torch.Tensor,
-                spatial: tuple = (), memory: Tokens | None = None, context: Tokens | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        c: torch.Tensor,
+        task_index: torch.Tensor,
+        pos: torch.Tensor,
+        spatial: tuple = (),
+        memory: Tokens | None = None,
+        context: Tokens | None = None,
+    ) -> torch.Tensor:
         """x, pos (B, N, C); c (B, T, C) one condition per task and task_index (N,) the task of every query;
         spatial: the spatial sublayer's extra arguments; memory: TTM-aligned history tokens (the temporal sublayer
         is skipped when None); context: extra self-attention keys (separate layout)."""
@@ -106,8 +116,8 @@ class DecoderBlock(nn.Module):
 
     def modulation(self, c: torch.Tensor, task_index: torch.Tensor) -> dict[str, torch.Tensor]:
         """sublayer -> (B, N, 3, C) shift / scale / gate: one Linear per task condition, indexed per query."""
-        per_task = self.adaLN_modulation(c).unflatten(-1, (len(self.sublayers), 3, -1))   # (B, T, S, 3, C)
-        per_query = per_task.index_select(1, task_index)                                    # (B, N, S, 3, C)
+        per_task = self.adaLN_modulation(c).unflatten(-1, (len(self.sublayers), 3, -1))  # (B, T, S, 3, C)
+        per_query = per_task.index_select(1, task_index)  # (B, N, S, 3, C)
         return dict(zip(self.sublayers, per_query.unbind(2)))
 
     def _modulated(self, x: torch.Tensor, mod: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

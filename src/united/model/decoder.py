@@ -66,8 +66,9 @@ class KeypointAttention(nn.Module):
     def forward(self, h: torch.Tensor, anchors: dict[str, torch.Tensor], views: MultiViewFeatures) -> torch.Tensor:
         """h (B, N, C) with the tasks' queries in the order of `anchors` (task -> metric anchors) -> (B, N, C)."""
         hs = h.split([a.shape[1] for a in anchors.values()], dim=1)
-        points = [self.keypoints[t](decode_box(a)[0] if t == "agent" else a, h_t)
-                  for (t, a), h_t in zip(anchors.items(), hs)]
+        points = [
+            self.keypoints[t](decode_box(a)[0] if t == "agent" else a, h_t) for (t, a), h_t in zip(anchors.items(), hs)
+        ]
         return self.deform(h, points, views)
 
 
@@ -79,11 +80,26 @@ class UnifiedDiffusionDecoder(nn.Module):
     at `plan_heights` (one PolylineKeypoints per planning group, so both Bench2Drive groups are served).
     """
 
-    def __init__(self, tasks: dict[str, int], normalizer: AnchorNormalizer, dim: int = 256, num_blocks: int = 6,
-                 num_heads: int = 8, num_views: int = 6, num_levels: int = 4, temporal: bool = True,
-                 ffn_ratio: float = 4.0, num_freqs: int = 8, motion_modes: int = 6, motion_horizon: int = 12,
-                 num_learnable_pts: int = 6, map_offsets: int = 1, map_heights=(-0.5, 0.0, 0.5),
-                 plan_heights=(0.0, 0.5), attn_dropout: float = 0.1):
+    def __init__(
+        self,
+        tasks: dict[str, int],
+        normalizer: AnchorNormalizer,
+        dim: int = 256,
+        num_blocks: int = 6,
+        num_heads: int = 8,
+        num_views: int = 6,
+        num_levels: int = 4,
+        temporal: bool = True,
+        ffn_ratio: float = 4.0,
+        num_freqs: int = 8,
+        motion_modes: int = 6,
+        motion_horizon: int = 12,
+        num_learnable_pts: int = 6,
+        map_offsets: int = 1,
+        map_heights=(-0.5, 0.0, 0.5),
+        plan_heights=(0.0, 0.5),
+        attn_dropout: float = 0.1,
+    ):
         super().__init__()
         unknown = set(tasks) - set(PERCEPTION_TASKS + PLAN_TASKS)
         if unknown:
@@ -110,11 +126,15 @@ class UnifiedDiffusionDecoder(nn.Module):
             deform = SpatialDeformableAttention(dim, num_heads, num_levels, num_views, dropout=attn_dropout)
             return KeypointAttention({t: keypoints(t) for t in self.tasks}, deform)
 
-        self.blocks = nn.ModuleList(DecoderBlock(dim, num_heads, spatial(), temporal, ffn_ratio)
-                                    for _ in range(num_blocks))
+        self.blocks = nn.ModuleList(
+            DecoderBlock(dim, num_heads, spatial(), temporal, ffn_ratio) for _ in range(num_blocks)
+        )
         self.heads = nn.ModuleList(nn.ModuleDict({t: heads(t) for t in self.tasks}) for _ in self.blocks)
-        self.motion = (nn.ModuleList(MotionHead(dim, motion_modes, motion_horizon) for _ in self.blocks)
-                       if "agent" in self.tasks else None)
+        self.motion = (
+            nn.ModuleList(MotionHead(dim, motion_modes, motion_horizon) for _ in self.blocks)
+            if "agent" in self.tasks
+            else None
+        )
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
@@ -134,7 +154,7 @@ class UnifiedDiffusionDecoder(nn.Module):
         return self.embed[task](u.flatten(2))
 
     def embed_anchors(self, anchors: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat([self.embed_anchor(t, a) for t, a in anchors.items()], dim=1)            # (B, N, C)
+        return torch.cat([self.embed_anchor(t, a) for t, a in anchors.items()], dim=1)  # (B, N, C)
 
     def forward(self, inputs: DecoderInputs) -> tuple[list[dict], Tokens]:
         """Returns one dict of head outputs per block and the final query tokens (feat, pos, valid) (B, N, C)."""
@@ -143,7 +163,7 @@ class UnifiedDiffusionDecoder(nn.Module):
         sizes = [a.shape[1] for a in anchors.values()]
         device = self.task_embed.weight.device
         task_index = torch.arange(len(sizes), device=device).repeat_interleave(torch.tensor(sizes, device=device))
-        cond = torch.stack([inputs.cond[t] for t in anchors], dim=1)                              # (B, T, C)
+        cond = torch.stack([inputs.cond[t] for t in anchors], dim=1)  # (B, T, C)
         pos = self.embed_anchors(anchors)
         extra = [self.task_embed.weight[list(self.tasks).index(t)] + inputs.query_extra.get(t, 0.0) for t in anchors]
         q = pos + torch.cat([e.expand(pos.shape[0], n, -1) for e, n in zip(extra, sizes)], dim=1)  # (B, N, C)

@@ -27,8 +27,9 @@ def sample_levels(value_maps: list[torch.Tensor], locations: torch.Tensor, weigh
     return out
 
 
-def ms_deform_attn(value: torch.Tensor, spatial_shapes: torch.Tensor, sampling_locations: torch.Tensor,
-                   attention_weights: torch.Tensor) -> torch.Tensor:
+def ms_deform_attn(
+    value: torch.Tensor, spatial_shapes: torch.Tensor, sampling_locations: torch.Tensor, attention_weights: torch.Tensor
+) -> torch.Tensor:
     """Deformable-DETR core. value (B, S, M, D) with S = sum_l H_l W_l, spatial_shapes (L, 2) long [(H_l, W_l)],
     sampling_locations (B, Lq, M, L, P, 2) in [0, 1] as (x, y), attention_weights (B, Lq, M, L, P)
     -> (B, Lq, M*D)."""
@@ -37,8 +38,10 @@ def ms_deform_attn(value: torch.Tensor, spatial_shapes: torch.Tensor, sampling_l
     shapes = [(int(h), int(w)) for h, w in spatial_shapes.tolist()]
     if sum(h * w for h, w in shapes) != s or len(shapes) != n_lvl:
         raise ValueError(f"ms_deform_attn: spatial_shapes {shapes} do not match value S={s} and L={n_lvl}")
-    maps = [v.permute(0, 2, 3, 1).reshape(b * m, d, h, w)  # (B*M, D, H_l, W_l)
-            for v, (h, w) in zip(value.split([h * w for h, w in shapes], dim=1), shapes)]
+    maps = [
+        v.permute(0, 2, 3, 1).reshape(b * m, d, h, w)  # (B*M, D, H_l, W_l)
+        for v, (h, w) in zip(value.split([h * w for h, w in shapes], dim=1), shapes)
+    ]
     loc = sampling_locations.permute(0, 2, 1, 3, 4, 5).reshape(b * m, lq, n_lvl, p, 2)
     wts = attention_weights.permute(0, 2, 1, 3, 4).reshape(b * m, lq, n_lvl, p)
     out = sample_levels(maps, loc, wts)  # (B*M, D, Lq)
@@ -53,8 +56,9 @@ def camera_projection(ego2img: torch.Tensor, image_hw: tuple[int, int]) -> torch
     return ego2img[:, :, :3].float() / ego2img.new_tensor([w, h, 1.0], dtype=torch.float32)[:, None]
 
 
-def project(points: torch.Tensor, projection: torch.Tensor, min_depth: float = 0.1
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+def project(
+    points: torch.Tensor, projection: torch.Tensor, min_depth: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor]:
     """points (B, P, 3) ego metres, projection (B, V, 3, 4) from `camera_projection` -> locations (B, V, P, 2) in
     [0, 1] (x, y) and valid (B, V, P): in front of the camera by `min_depth` and inside the image. Locations of
     points behind a camera are meaningless (their depth is replaced by 1 only to keep them finite)."""
@@ -65,8 +69,9 @@ def project(points: torch.Tensor, projection: torch.Tensor, min_depth: float = 0
     return loc, in_front[..., 0] & (loc >= 0).all(-1) & (loc <= 1).all(-1)
 
 
-def project_keypoints(keypoints: torch.Tensor, ego2img: torch.Tensor, image_hw: tuple[int, int],
-                      min_depth: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
+def project_keypoints(
+    keypoints: torch.Tensor, ego2img: torch.Tensor, image_hw: tuple[int, int], min_depth: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor]:
     """keypoints (B, N, K, 3) ego metres, ego2img (B, V, 4, 4) -> locations (B, V, N, K, 2) in [0, 1] (x, y) and
     valid (B, V, N, K), as `project`."""
     n, k = keypoints.shape[1:3]
@@ -77,8 +82,14 @@ def project_keypoints(keypoints: torch.Tensor, ego2img: torch.Tensor, image_hw: 
 CORNERS = ((0, 0), (1, 0), (0, 1), (1, 1))  # bilinear corners as (dx, dy)
 
 
-def bilinear_gather(rows: torch.Tensor, level_shapes: tuple[tuple[int, int], ...], level_start: tuple[int, ...],
-                    image: torch.Tensor, loc: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+def bilinear_gather(
+    rows: torch.Tensor,
+    level_shapes: tuple[tuple[int, int], ...],
+    level_start: tuple[int, ...],
+    image: torch.Tensor,
+    loc: torch.Tensor,
+    weights: torch.Tensor,
+) -> torch.Tensor:
     """Weighted sum over levels of grid_sample(align_corners=False, zeros) at S scattered samples, per head.
 
     rows (R, C): G images per level flattened channels-last, level l from row level_start[l]; image (S,) long
@@ -87,21 +98,29 @@ def bilinear_gather(rows: torch.Tensor, level_shapes: tuple[tuple[int, int], ...
     a sample is one bag of a single `embedding_bag` over rows of C / M channels: one gather whose per-sample
     weights fuse bilinear and attention weights, with no (S, L, C) intermediate."""
     s, n_lvl, m = weights.shape
-    hw = torch.tensor(level_shapes, device=loc.device)                                  # (L, 2) (H_l, W_l)
-    h_l, w_l = hw[:, 0, None], hw[:, 1, None]                                           # (L, 1)
+    hw = torch.tensor(level_shapes, device=loc.device)  # (L, 2) (H_l, W_l)
+    h_l, w_l = hw[:, 0, None], hw[:, 1, None]  # (L, 1)
     xy = loc[:, None] * hw.flip(-1).to(loc.dtype) - 0.5  # (S, L, 2) pixel coordinates; pixel centres at integers
-    corner = xy.detach().floor()[:, :, None] + xy.new_tensor(CORNERS)                   # (S, L, 4, 2)
+    corner = xy.detach().floor()[:, :, None] + xy.new_tensor(CORNERS)  # (S, L, 4, 2)
     bilinear = (1 - (xy[:, :, None] - corner).abs()).prod(-1)  # (S, L, 4); gradient to loc
     cx, cy = corner.int().unbind(-1)  # int32 indices: half the index traffic (the table has < 2^31 rows)
     inside = (cx >= 0) & (cx < w_l) & (cy >= 0) & (cy < h_l)
     start = torch.tensor(level_start, device=loc.device)[:, None]
-    row = start + image[:, None, None] * (h_l * w_l) + cy.clamp(min=0).minimum(h_l - 1) * w_l + \
-        cx.clamp(min=0).minimum(w_l - 1)                                                 # (S, L, 4)
+    row = (
+        start
+        + image[:, None, None] * (h_l * w_l)
+        + cy.clamp(min=0).minimum(h_l - 1) * w_l
+        + cx.clamp(min=0).minimum(w_l - 1)
+    )  # (S, L, 4)
     head = torch.arange(m, device=loc.device, dtype=torch.int32)[:, None, None]
-    idx = (row * m).int()[:, None] + head                                                # (S, M, L, 4)
+    idx = (row * m).int()[:, None] + head  # (S, M, L, 4)
     wgt = (bilinear * inside)[:, None] * weights.transpose(1, 2).contiguous()[..., None]  # (S, M, L, 4)
-    out = F.embedding_bag(idx.view(s * m, n_lvl * 4), rows.view(-1, rows.shape[1] // m), mode="sum",
-                          per_sample_weights=wgt.reshape(s * m, n_lvl * 4))
+    out = F.embedding_bag(
+        idx.view(s * m, n_lvl * 4),
+        rows.view(-1, rows.shape[1] // m),
+        mode="sum",
+        per_sample_weights=wgt.reshape(s * m, n_lvl * 4),
+    )
     return out.view(s, rows.shape[1])
 
 
@@ -111,20 +130,21 @@ class MultiViewFeatures:
     by every block and denoising step: all FPN levels as one channels-last row table (one gather serves every
     level), the normalised projections, and each layer's camera embedding of them (memoised per frame)."""
 
-    rows: torch.Tensor                          # (sum_l B*V*H_l*W_l, C)
-    level_shapes: tuple[tuple[int, int], ...]   # (H_l, W_l)
-    level_start: tuple[int, ...]                # first row of each level
-    projection: torch.Tensor                    # (B, V, 3, 4), `camera_projection`
+    rows: torch.Tensor  # (sum_l B*V*H_l*W_l, C)
+    level_shapes: tuple[tuple[int, int], ...]  # (H_l, W_l)
+    level_start: tuple[int, ...]  # first row of each level
+    projection: torch.Tensor  # (B, V, 3, 4), `camera_projection`
     _camera_embeddings: dict = field(default_factory=dict, repr=False)
 
     @classmethod
-    def build(cls, features: list[torch.Tensor], ego2img: torch.Tensor, image_hw: tuple[int, int]
-              ) -> MultiViewFeatures:
+    def build(cls, features: list[torch.Tensor], ego2img: torch.Tensor, image_hw: tuple[int, int]) -> MultiViewFeatures:
         """features [(B*V, C, H_l, W_l)] finest first, ego2img (B, V, 4, 4) ego -> pixel, image_hw (H, W)."""
         b, v = ego2img.shape[:2]
         if ego2img.shape[2:] != (4, 4) or any(f.dim() != 4 or f.shape[0] != b * v for f in features):
-            raise ValueError(f"MultiViewFeatures: ego2img must be (B, V, 4, 4) and every feature level (B*V, C, H, W), "
-                             f"got {tuple(ego2img.shape)} and {[tuple(f.shape) for f in features]}")
+            raise ValueError(
+                f"MultiViewFeatures: ego2img must be (B, V, 4, 4) and every feature level (B*V, C, H, W), "
+                f"got {tuple(ego2img.shape)} and {[tuple(f.shape) for f in features]}"
+            )
         shapes = tuple((f.shape[-2], f.shape[-1]) for f in features)
         sizes = [b * v * h * w for h, w in shapes]
         rows = torch.cat([f.permute(0, 2, 3, 1).reshape(n, -1) for f, n in zip(features, sizes)])
@@ -165,8 +185,16 @@ class SpatialDeformableAttention(nn.Module):
     the gather walks the feature table in memory order. There is no value projection (the FPN output already is
     one, as in SparseDrive); the caller adds the residual."""
 
-    def __init__(self, dim: int = 256, num_heads: int = 8, num_levels: int = 4, num_views: int = 6,
-                 dropout: float = 0.1, position_scale: float = 50.0, min_depth: float = 0.1):
+    def __init__(
+        self,
+        dim: int = 256,
+        num_heads: int = 8,
+        num_levels: int = 4,
+        num_views: int = 6,
+        dropout: float = 0.1,
+        position_scale: float = 50.0,
+        min_depth: float = 0.1,
+    ):
         super().__init__()
         if dim % num_heads:
             raise ValueError(f"SpatialDeformableAttention: dim={dim} must be divisible by num_heads={num_heads}")
@@ -186,12 +214,12 @@ class SpatialDeformableAttention(nn.Module):
         self._check(query, keypoints, views)
         b, n, c = query.shape
         v, m, n_lvl = views.num_views, self.num_heads, self.num_levels
-        points = torch.cat([k.flatten(1, 2) for k in keypoints], 1)                     # (B, P, 3)
+        points = torch.cat([k.flatten(1, 2) for k in keypoints], 1)  # (B, P, 3)
         per_query = torch.cat([torch.full((k.shape[1],), k.shape[2], device=query.device) for k in keypoints])
-        owner = torch.arange(n, device=query.device).repeat_interleave(per_query)        # (P,) query of each point
-        point_logits, log_z = self.point_logits(query, keypoints, views)                # (B, P, L, M), (B, N, M)
-        loc, valid = project(points, views.projection, self.min_depth)                  # (B, V, P, 2), (B, V, P)
-        bi, vi, pi = valid.nonzero(as_tuple=True)                                       # the S valid samples
+        owner = torch.arange(n, device=query.device).repeat_interleave(per_query)  # (P,) query of each point
+        point_logits, log_z = self.point_logits(query, keypoints, views)  # (B, P, L, M), (B, N, M)
+        loc, valid = project(points, views.projection, self.min_depth)  # (B, V, P, 2), (B, V, P)
+        bi, vi, pi = valid.nonzero(as_tuple=True)  # the S valid samples
         image, sample_loc = bi * v + vi, loc[bi, vi, pi]
         order = self._memory_order(image, sample_loc, views.level_shapes[0])
         bi, vi, pi, image, sample_loc = bi[order], vi[order], pi[order], image[order], sample_loc[order]
@@ -214,7 +242,7 @@ class SpatialDeformableAttention(nn.Module):
             hidden = self.point_embed(point)
             hidden += q[:, :, None]  # broadcast per query, no (B, P, C) gather of the queries
             logits.append(self.weights_fc(hidden.relu_()).view(b, -1, k.shape[2], n_lvl, m))
-            point_lse.append(logits[-1].logsumexp(2))                                  # (B, N_g, L, M)
+            point_lse.append(logits[-1].logsumexp(2))  # (B, N_g, L, M)
         cam_lse = views.camera_embedding(self.camera_embed).view(b, -1, n_lvl, m).logsumexp(1)  # (B, L, M)
         log_z = (torch.cat(point_lse, 1) + cam_lse[:, None]).logsumexp(2)
         return torch.cat([g.flatten(1, 2) for g in logits], 1), log_z
@@ -229,15 +257,24 @@ class SpatialDeformableAttention(nn.Module):
 
     def _check(self, query, keypoints, views: MultiViewFeatures) -> None:
         b, n, c = query.shape
-        if c != self.dim or any(k.dim() != 4 or k.shape[0] != b or k.shape[-1] != 3 for k in keypoints) \
-                or sum(k.shape[1] for k in keypoints) != n:
-            raise ValueError(f"SpatialDeformableAttention: query {tuple(query.shape)} (dim {self.dim}) and keypoints "
-                             f"{[tuple(k.shape) for k in keypoints]} must be (B, N, C) and groups (B, N_g, K_g, 3) "
-                             f"with sum N_g = N")
+        if (
+            c != self.dim
+            or any(k.dim() != 4 or k.shape[0] != b or k.shape[-1] != 3 for k in keypoints)
+            or sum(k.shape[1] for k in keypoints) != n
+        ):
+            raise ValueError(
+                f"SpatialDeformableAttention: query {tuple(query.shape)} (dim {self.dim}) and keypoints "
+                f"{[tuple(k.shape) for k in keypoints]} must be (B, N, C) and groups (B, N_g, K_g, 3) "
+                f"with sum N_g = N"
+            )
         if (views.batch, views.num_views) != (b, self.num_views):
-            raise ValueError(f"SpatialDeformableAttention: ego2img must be (B={b}, num_views={self.num_views}, 4, 4), "
-                             f"got (B={views.batch}, {views.num_views} views)")
+            raise ValueError(
+                f"SpatialDeformableAttention: ego2img must be (B={b}, num_views={self.num_views}, 4, 4), "
+                f"got (B={views.batch}, {views.num_views} views)"
+            )
         if len(views.level_shapes) != self.num_levels or views.dim != c:
-            raise ValueError(f"SpatialDeformableAttention: need {self.num_levels} feature levels of shape "
-                             f"(B*V={b * self.num_views}, C={c}, H, W), got {len(views.level_shapes)} levels of "
-                             f"C={views.dim}")
+            raise ValueError(
+                f"SpatialDeformableAttention: need {self.num_levels} feature levels of shape "
+                f"(B*V={b * self.num_views}, C={c}, H, W), got {len(views.level_shapes)} levels of "
+                f"C={views.dim}"
+            )

@@ -55,7 +55,9 @@ class TruncatedDiffusion(nn.Module):
         if not 1 <= train_trunc < num_train_timesteps:
             raise ValueError(f"train_trunc={train_trunc} must lie in [1, num_train_timesteps={num_train_timesteps})")
         if not 0 <= infer_start < train_trunc:
-            raise ValueError(f"infer_start={infer_start} must lie in the training levels [0, train_trunc={train_trunc})")
+            raise ValueError(
+                f"infer_start={infer_start} must lie in the training levels [0, train_trunc={train_trunc})"
+            )
         if not 1 <= total_steps <= num_train_timesteps:
             raise ValueError(f"total_steps={total_steps} must lie in [1, num_train_timesteps={num_train_timesteps}]")
         self.num_train_timesteps = num_train_timesteps
@@ -74,8 +76,10 @@ class TruncatedDiffusion(nn.Module):
         step_size = self.total_steps // inference_steps  # m in Algorithm 1
         timesteps = [i * step_size for i in reversed(range(inference_steps))]
         if timesteps[0] >= self.train_trunc:  # a level the decoder never saw in training
-            raise ValueError(f"inference timesteps {timesteps} exceed the training levels [0, train_trunc="
-                             f"{self.train_trunc}); lower total_steps={self.total_steps} or raise train_trunc")
+            raise ValueError(
+                f"inference timesteps {timesteps} exceed the training levels [0, train_trunc="
+                f"{self.train_trunc}); lower total_steps={self.total_steps} or raise train_trunc"
+            )
         self.inference_steps, self.timesteps = inference_steps, timesteps
 
     def prev_timestep(self, t: int) -> int:
@@ -90,7 +94,8 @@ class TruncatedDiffusion(nn.Module):
         return torch.randint(0, self.train_trunc, (batch_size,), device=device, generator=generator)
 
     def alpha_bar(self, t: int | Tensor, like: Tensor) -> Tensor:
-        """abar_t as ``like``'s dtype/device, shaped (B, 1, ..., 1) for a (B,) ``t``; t < 0 gives 1 (set_alpha_to_one)."""
+        """abar_t as ``like``'s dtype/device, shaped (B, 1, ..., 1) for a (B,) ``t``; t < 0 gives 1
+        (set_alpha_to_one)."""
         t = torch.as_tensor(t, device=self.alphas_cumprod.device)
         if t.dim() > 1 or (t.dim() == 1 and t.shape[0] != like.shape[0]):
             raise ValueError(f"timesteps of shape {tuple(t.shape)} must be an int or (B,) with B={like.shape[0]}")

@@ -41,7 +41,9 @@ class DetectionHead(nn.Module):
     def forward(self, q: torch.Tensor, pos: torch.Tensor, anchor: torch.Tensor) -> dict[str, torch.Tensor]:
         """q, pos (B, N, C); anchor (B, N, 11) normalised -> logits (B, N, K), anchor (B, N, 11), quality
         (B, N, 2)."""
-        qp = q + pos  # the regression branches see the anchor embedding, the class branch only the feature (SparseDrive)
+        qp = (
+            q + pos
+        )  # the regression branches see the anchor embedding, the class branch only the feature (SparseDrive)
         return {"logits": self.cls(q), "anchor": anchor + self.reg(qp), "quality": self.quality(qp)}
 
 
@@ -61,8 +63,8 @@ class MotionHead(nn.Module):
 
         The box is detached, as SparseDrive's ``get_motion_anchor`` (motion_planning_head.py) detaches the detection
         prediction it places the motion anchors at: the motion loss trains the offsets, not the detected centre."""
-        mq = q[:, :, None] + self.mode_embed.weight                               # (B, N, M, C)
-        offsets = self.reg(mq).unflatten(-1, (self.horizon, 2))                 # (B, N, M, horizon, 2)
+        mq = q[:, :, None] + self.mode_embed.weight  # (B, N, M, C)
+        offsets = self.reg(mq).unflatten(-1, (self.horizon, 2))  # (B, N, M, horizon, 2)
         centre = agent_anchor.detach()[:, :, None, None, :2]
         return {"trajs": centre + offsets, "logits": self.cls(mq).squeeze(-1)}
 

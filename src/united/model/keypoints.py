@@ -15,8 +15,13 @@ from torch import nn
 
 # Fractions of (l, w, h) in the box frame (x along the heading, y left, z up).
 FIXED_BOX_FRACTIONS = (
-    (0.0, 0.0, 0.0), (0.45, 0.0, 0.0), (-0.45, 0.0, 0.0),
-    (0.0, 0.45, 0.0), (0.0, -0.45, 0.0), (0.0, 0.0, 0.45), (0.0, 0.0, -0.45),
+    (0.0, 0.0, 0.0),
+    (0.45, 0.0, 0.0),
+    (-0.45, 0.0, 0.0),
+    (0.0, 0.45, 0.0),
+    (0.0, -0.45, 0.0),
+    (0.0, 0.0, 0.45),
+    (0.0, 0.0, -0.45),
 )
 
 
@@ -63,8 +68,9 @@ class PolylineKeypoints(nn.Module):
     def forward(self, points: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
         """points (B, N, P, 2), query (B, N, C) -> (B, N, K, 3)."""
         if points.shape[-2:] != (self.num_points, 2):
-            raise ValueError(f"PolylineKeypoints: points must be (B, N, {self.num_points}, 2), "
-                             f"got {tuple(points.shape)}")
+            raise ValueError(
+                f"PolylineKeypoints: points must be (B, N, {self.num_points}, 2), got {tuple(points.shape)}"
+            )
         xy = points[..., None, :]  # (B, N, P, 1, 2)
         if self.offset_fc is not None:
             offsets = self.max_offset * torch.tanh(self.offset_fc(query))  # (B, N, P*O*2)
@@ -101,15 +107,26 @@ class KeypointGenerator(nn.Module):
     -0.5 / 0 / +0.5 m (SparseDrive uses 5 heights around its ground height), one learned offset per point
     within 2 m; plan waypoints at 0 and 0.5 m without offsets (the plan is the ego's own path)."""
 
-    def __init__(self, dim: int = 256, num_learnable: int = 6, map_points: int = 20, map_offsets: int = 1,
-                 map_heights: Sequence[float] = (-0.5, 0.0, 0.5), plan_points: int = 8, plan_offsets: int = 0,
-                 plan_heights: Sequence[float] = (0.0, 0.5), max_offset: float = 2.0):
+    def __init__(
+        self,
+        dim: int = 256,
+        num_learnable: int = 6,
+        map_points: int = 20,
+        map_offsets: int = 1,
+        map_heights: Sequence[float] = (-0.5, 0.0, 0.5),
+        plan_points: int = 8,
+        plan_offsets: int = 0,
+        plan_heights: Sequence[float] = (0.0, 0.5),
+        max_offset: float = 2.0,
+    ):
         super().__init__()
-        self.tasks = nn.ModuleDict({
-            "agent": BoxKeypoints(dim, num_learnable),
-            "map": PolylineKeypoints(dim, map_points, map_offsets, map_heights, max_offset),
-            "plan": PolylineKeypoints(dim, plan_points, plan_offsets, plan_heights, max_offset),
-        })
+        self.tasks = nn.ModuleDict(
+            {
+                "agent": BoxKeypoints(dim, num_learnable),
+                "map": PolylineKeypoints(dim, map_points, map_offsets, map_heights, max_offset),
+                "plan": PolylineKeypoints(dim, plan_points, plan_offsets, plan_heights, max_offset),
+            }
+        )
 
     def num_keypoints(self, task: str) -> int:
         return self._task(task).num_keypoints

@@ -12,21 +12,28 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from united.model.matching import (focal_cost, hungarian, map_permutations, min_order_l1, nearest_anchor)
+from united.model.matching import focal_cost, hungarian, map_permutations, min_order_l1, nearest_anchor
 from united.model.normalize import COS_YAW, SIN_YAW, AnchorNormalizer, encode_box
 
 DEFAULT_WEIGHTS = {
-    "det/cls": 2.0, "det/box": 0.25, "det/cns": 1.0, "det/yns": 1.0,
-    "map/cls": 1.0, "map/pts": 10.0,
-    "motion/cls": 0.2, "motion/reg": 0.2,
-    "plan/cls": 0.5, "plan/reg": 1.0,
+    "det/cls": 2.0,
+    "det/box": 0.25,
+    "det/cns": 1.0,
+    "det/yns": 1.0,
+    "map/cls": 1.0,
+    "map/pts": 10.0,
+    "motion/cls": 0.2,
+    "motion/reg": 0.2,
+    "plan/cls": 0.5,
+    "plan/reg": 1.0,
 }
 BOX_REG_WEIGHTS = (2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 BOX_COST_WEIGHTS = (2.0, 2.0, 2.0, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0)  # SparseDrive: yaw and velocity not in the cost
 
 
-def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25,
-                       gamma: float = 2.0) -> torch.Tensor:
+def sigmoid_focal_loss(
+    logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0
+) -> torch.Tensor:
     """Summed RetinaNet focal loss; target in {0, 1} with the shape of logits."""
     p = logits.sigmoid()
     ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
@@ -35,12 +42,13 @@ def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float 
     return (alpha_t * (1 - p_t) ** gamma * ce).sum()
 
 
-def gaussian_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0,
-                        gamma: float = 4.0) -> torch.Tensor:
+def gaussian_focal_loss(
+    logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0, gamma: float = 4.0
+) -> torch.Tensor:
     """Summed CornerNet/mmdet Gaussian focal loss on sigmoid(logits); target in [0, 1]."""
     p = logits.sigmoid().clamp(1e-6, 1 - 1e-6)
     pos = -(p.log()) * (1 - p) ** alpha * (target == 1)
-    neg = -((1 - p).log()) * p ** alpha * (1 - target) ** gamma
+    neg = -((1 - p).log()) * p**alpha * (1 - target) ** gamma
     return (pos + neg).sum()
 
 
@@ -58,8 +66,9 @@ class UniTeDCriterion(nn.Module):
     (B,Nm,20,2)} and one entry per planning group {logits (B,Np,1), anchor (B,Np,P,2)}.
     """
 
-    def __init__(self, normalizer: AnchorNormalizer, plan_targets: dict[str, str],
-                 weights: dict[str, float] | None = None):
+    def __init__(
+        self, normalizer: AnchorNormalizer, plan_targets: dict[str, str], weights: dict[str, float] | None = None
+    ):
         """plan_targets: planning group -> batch target ("plan" = gt_plan[..., :P, :2], "path" = gt_path)."""
         super().__init__()
         self.normalizer = normalizer
@@ -96,9 +105,9 @@ class UniTeDCriterion(nn.Module):
         for b in range(gt10.shape[0]):
             g = batch["gt_agent_mask"][b].nonzero().squeeze(1)
             with torch.no_grad():
-                cost = (2.0 * focal_cost(pred["logits"][b], batch["gt_labels"][b, g])
-                        + 0.25 * torch.cdist(pred["anchor"][b, :, :10] * self.box_cost_w, gt10[b, g] * self.box_cost_w,
-                                             p=1))
+                cost = 2.0 * focal_cost(pred["logits"][b], batch["gt_labels"][b, g]) + 0.25 * torch.cdist(
+                    pred["anchor"][b, :, :10] * self.box_cost_w, gt10[b, g] * self.box_cost_w, p=1
+                )
             rows, cols = hungarian(cost, "agent")
             idx.append((torch.full_like(rows, b), rows, g[cols.to(g.device)].cpu()))
         b, rows, cols = (torch.cat(x).to(gt10.device) for x in zip(*idx))
@@ -109,9 +118,9 @@ class UniTeDCriterion(nn.Module):
         num_pos = max(len(b), 1)
         target_cls = torch.zeros_like(agent["logits"])
         target_cls[b, rows, batch["gt_labels"][b, cols]] = 1.0
-        box = agent["anchor"][b, rows]                                                   # (P, 11)
-        gt = encode_box(batch["gt_boxes"][b, cols], batch["gt_velocity"][b, cols])       # (P, 11)
-        quality = agent["quality"][b, rows]                                              # (P, 2)
+        box = agent["anchor"][b, rows]  # (P, 11)
+        gt = encode_box(batch["gt_boxes"][b, cols], batch["gt_velocity"][b, cols])  # (P, 11)
+        quality = agent["quality"][b, rows]  # (P, 2)
         cns_target = torch.exp(-(box[:, :3] - gt[:, :3]).norm(dim=-1)).detach()
         yaw_cos = F.cosine_similarity(box[:, [SIN_YAW, COS_YAW]], gt[:, [SIN_YAW, COS_YAW]], dim=-1)
         return {
@@ -124,23 +133,25 @@ class UniTeDCriterion(nn.Module):
 
     def motion(self, motion: dict, batch: dict, b, rows, cols) -> dict:
         """Best mode by masked average displacement on matched agents; focal on mode logits + L1 on that mode."""
-        trajs = motion["trajs"][b, rows]                                                 # (P, M, 12, 2)
-        gt = batch["gt_agent_future"][b, cols]                                           # (P, 12, 2)
-        mask = batch["gt_agent_future_mask"][b, cols].float()                            # (P, 12)
+        trajs = motion["trajs"][b, rows]  # (P, M, 12, 2)
+        gt = batch["gt_agent_future"][b, cols]  # (P, 12, 2)
+        mask = batch["gt_agent_future_mask"][b, cols].float()  # (P, 12)
         has_future = mask.sum(-1) > 0
         ade = ((trajs - gt[:, None]).norm(dim=-1) * mask[:, None]).sum(-1) / mask.sum(-1, keepdim=True).clamp(min=1)
-        best = ade.argmin(dim=1)                                                         # (P,)
+        best = ade.argmin(dim=1)  # (P,)
         n = max(int(has_future.sum()), 1)
         logits = motion["logits"][b, rows][has_future]
         target = one_hot_like(logits, torch.arange(len(logits), device=logits.device), best[has_future])
-        l1 = (trajs[torch.arange(len(best)), best] - gt).abs().sum(-1) * mask            # (P, 12)
-        return {"motion/cls": sigmoid_focal_loss(logits, target) / n,
-                "motion/reg": (l1.sum(-1) / mask.sum(-1).clamp(min=1)).sum() / n}
+        l1 = (trajs[torch.arange(len(best)), best] - gt).abs().sum(-1) * mask  # (P, 12)
+        return {
+            "motion/cls": sigmoid_focal_loss(logits, target) / n,
+            "motion/reg": (l1.sum(-1) / mask.sum(-1).clamp(min=1)).sum() / n,
+        }
 
     # ---------------------------------------------------------------- map
     def map(self, pred: dict, batch: dict) -> dict:
         """Hungarian on focal cost x 1 + normalised point L1 x 10 (min over GT orders); same terms as loss."""
-        pts = self.normalizer.encode(pred["anchor"], "map")                              # (B, Nm, 20, 2)
+        pts = self.normalizer.encode(pred["anchor"], "map")  # (B, Nm, 20, 2)
         gt_pts = self.normalizer.encode(batch["gt_map_points"], "map")
         target_cls = torch.zeros_like(pred["logits"])
         l1, num_pos = pts.new_zeros(()), 0
@@ -148,7 +159,7 @@ class UniTeDCriterion(nn.Module):
             g = batch["gt_map_mask"][b].nonzero().squeeze(1)
             labels = batch["gt_map_labels"][b, g]
             orders, valid = map_permutations(gt_pts[b, g], labels)
-            dist, order = min_order_l1(pts[b], orders, valid)                           # (Nm, G)
+            dist, order = min_order_l1(pts[b], orders, valid)  # (Nm, G)
             rows, cols = hungarian(1.0 * focal_cost(pred["logits"][b], labels) + 10.0 * dist, "map")
             rows, cols = rows.to(pts.device), cols.to(pts.device)
             target_cls[b, rows, labels[cols]] = 1.0
@@ -166,15 +177,16 @@ class UniTeDCriterion(nn.Module):
         else:
             gt, mask = batch["gt_plan"][:, :num_points, :2], batch["gt_plan_mask"][:, :num_points]
         if gt.shape[1] != num_points:
-            raise ValueError(f"planning group {group!r}: anchors have {num_points} points, target {target!r} "
-                             f"has {gt.shape[1]}")
+            raise ValueError(
+                f"planning group {group!r}: anchors have {num_points} points, target {target!r} has {gt.shape[1]}"
+            )
         B = gt.shape[0]
-        best = nearest_anchor(prior.expand(B, -1, -1, -1), gt, mask)                     # (B,)
+        best = nearest_anchor(prior.expand(B, -1, -1, -1), gt, mask)  # (B,)
         ok = mask.any(dim=1)
         n = max(int(ok.sum()), 1)
-        logits = pred["logits"][..., 0][ok]                                              # (B', Np)
+        logits = pred["logits"][..., 0][ok]  # (B', Np)
         target_cls = one_hot_like(logits, torch.arange(len(logits), device=logits.device), best[ok])
-        chosen = pred["anchor"][torch.arange(B, device=gt.device), best]                 # (B, P, 2)
+        chosen = pred["anchor"][torch.arange(B, device=gt.device), best]  # (B, P, 2)
         m = mask.float()
         l1 = ((chosen - gt).abs().sum(-1) * m).sum(-1) / m.sum(-1).clamp(min=1)
         return {f"{group}/cls": sigmoid_focal_loss(logits, target_cls) / n, f"{group}/reg": l1[ok].sum() / n}

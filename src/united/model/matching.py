@@ -17,8 +17,10 @@ def hungarian(cost: torch.Tensor, task: str = "matching") -> tuple[torch.Tensor,
     (predictions of a diverged run) raise the loss guard's error naming ``task``, before scipy refuses them."""
     bad = ~torch.isfinite(cost)
     if bad.any():
-        raise NonFiniteLossError(f"task {task!r}: {int(bad.sum())} of {bad.numel()} Hungarian matching costs are NaN "
-                                 "or inf: the predictions diverged (lower model.optimizer.lr, or check the inputs)")
+        raise NonFiniteLossError(
+            f"task {task!r}: {int(bad.sum())} of {bad.numel()} Hungarian matching costs are NaN "
+            "or inf: the predictions diverged (lower model.optimizer.lr, or check the inputs)"
+        )
     rows, cols = linear_sum_assignment(cost.detach().cpu().numpy())
     return torch.as_tensor(rows, dtype=torch.long), torch.as_tensor(cols, dtype=torch.long)
 
@@ -27,7 +29,7 @@ def focal_cost(logits: torch.Tensor, labels: torch.Tensor, alpha: float = 0.25, 
     """Sigmoid focal classification cost (Deformable-DETR / SparseDrive): logits (N, K), labels (G,) -> (N, G)."""
     p = logits.sigmoid()[:, labels]
     pos = -alpha * (1 - p) ** gamma * (p + 1e-8).log()
-    neg = -(1 - alpha) * p ** gamma * (1 - p + 1e-8).log()
+    neg = -(1 - alpha) * p**gamma * (1 - p + 1e-8).log()
     return pos - neg
 
 
@@ -41,11 +43,11 @@ def _order_table(num_points: int) -> tuple[torch.Tensor, torch.Tensor]:
     idx[0, :2] = torch.stack([ar, ar.flip(0)])
     valid[0, :2] = True
     for kind, ring in ((1, num_points - 1), (2, num_points)):
-        shifts = (torch.arange(ring)[:, None] + torch.arange(ring)[None]) % ring           # (ring, ring)
-        if ring < num_points:                                                               # re-close the ring
+        shifts = (torch.arange(ring)[:, None] + torch.arange(ring)[None]) % ring  # (ring, ring)
+        if ring < num_points:  # re-close the ring
             shifts = torch.cat([shifts, shifts[:, :1]], dim=1)
-        idx[kind, :2 * ring] = torch.cat([shifts, shifts.flip(1)])
-        valid[kind, :2 * ring] = True
+        idx[kind, : 2 * ring] = torch.cat([shifts, shifts.flip(1)])
+        valid[kind, : 2 * ring] = True
     return idx, valid
 
 
@@ -55,17 +57,18 @@ def map_permutations(points: torch.Tensor, labels: torch.Tensor) -> tuple[torch.
     idx, valid = idx.to(points.device), valid.to(points.device)
     closed = torch.isin(labels, torch.as_tensor(CLOSED_MAP_CLASSES, device=labels.device))
     repeats_first = (points[:, 0] - points[:, -1]).norm(dim=-1) < 1e-3
-    kind = torch.where(closed, torch.where(repeats_first, 1, 2), 0)                           # (G,)
-    order = idx[kind]                                                                         # (G, O, P)
-    permuted = torch.gather(points[:, None].expand(-1, order.shape[1], -1, -1), 2,
-                            order[..., None].expand(-1, -1, -1, 2))
+    kind = torch.where(closed, torch.where(repeats_first, 1, 2), 0)  # (G,)
+    order = idx[kind]  # (G, O, P)
+    permuted = torch.gather(
+        points[:, None].expand(-1, order.shape[1], -1, -1), 2, order[..., None].expand(-1, -1, -1, 2)
+    )
     return permuted, valid[kind]
 
 
 def min_order_l1(pred: torch.Tensor, gt_orders: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean L1 between every prediction and every GT, minimised over GT orders.
     pred (N, P, 2), gt_orders (G, O, P, 2), valid (G, O) -> cost (N, G), best order (N, G)."""
-    diff = (pred[:, None, None] - gt_orders[None]).abs().mean(dim=(-1, -2))                    # (N, G, O)
+    diff = (pred[:, None, None] - gt_orders[None]).abs().mean(dim=(-1, -2))  # (N, G, O)
     diff = diff.masked_fill(~valid[None], float("inf"))
     return diff.min(dim=-1)
 
@@ -73,6 +76,6 @@ def min_order_l1(pred: torch.Tensor, gt_orders: torch.Tensor, valid: torch.Tenso
 def nearest_anchor(anchors: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Winner-takes-all by anchor (DiffusionDrive): anchors (B, N, P, 2), gt (B, P, 2), mask (B, P) -> (B,) index of
     the anchor with the smallest masked mean L2 to the GT."""
-    dist = (anchors - gt[:, None]).norm(dim=-1)                                                 # (B, N, P)
+    dist = (anchors - gt[:, None]).norm(dim=-1)  # (B, N, P)
     m = mask[:, None].float()
     return ((dist * m).sum(-1) / m.sum(-1).clamp(min=1)).argmin(dim=1)

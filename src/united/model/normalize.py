@@ -22,8 +22,10 @@ MIN_SIZE = 1e-3  # metres; padded GT boxes have zero size and would give log(0) 
 def encode_box(boxes7: Tensor, velocity2: Tensor) -> Tensor:
     """(..., 7) ``x, y, z, l, w, h, yaw`` + (..., 2) ``vx, vy`` -> (..., 11) metric anchor (vz = 0)."""
     if boxes7.shape[-1] != 7 or velocity2.shape[-1] != 2:
-        raise ValueError(f"encode_box expects boxes (..., 7) and velocity (..., 2), got {tuple(boxes7.shape)}, "
-                         f"{tuple(velocity2.shape)}")
+        raise ValueError(
+            f"encode_box expects boxes (..., 7) and velocity (..., 2), got {tuple(boxes7.shape)}, "
+            f"{tuple(velocity2.shape)}"
+        )
     if (boxes7[..., 3:6] < 0).any():
         raise ValueError("encode_box: box sizes l, w, h must be non-negative")
     log_wlh = boxes7[..., [4, 3, 5]].clamp(min=MIN_SIZE).log()
@@ -36,10 +38,10 @@ def decode_box(box11: Tensor) -> tuple[Tensor, Tensor]:
     """(..., 11) metric anchor -> (..., 7) ``x, y, z, l, w, h, yaw`` with yaw in [-pi, pi], and (..., 2) velocity."""
     if box11.shape[-1] != AGENT_DIM:
         raise ValueError(f"decode_box expects (..., {AGENT_DIM}) anchors, got {tuple(box11.shape)}")
-    wlh = box11[..., LOG_W:LOG_H + 1].exp()
+    wlh = box11[..., LOG_W : LOG_H + 1].exp()
     yaw = torch.atan2(box11[..., SIN_YAW], box11[..., COS_YAW]).unsqueeze(-1)
     boxes7 = torch.cat([box11[..., :3], wlh[..., [1, 0, 2]], yaw], dim=-1)
-    return boxes7, box11[..., VX:VY + 1]
+    return boxes7, box11[..., VX : VY + 1]
 
 
 def _check_range(name: str, lo: float, hi: float) -> None:

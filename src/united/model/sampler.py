@@ -46,8 +46,10 @@ class AnchorRefresh:
         ``prior`` may omit the batch dimension (N, *D); it is broadcast to ``x_t``.
         """
         if scores.shape != x_t.shape[:2] or x0_pred.shape != x_t.shape:
-            raise ValueError(f"AnchorRefresh.step({task!r}): x_t {tuple(x_t.shape)}, x0_pred {tuple(x0_pred.shape)} "
-                             f"and scores {tuple(scores.shape)} must agree on (B, N)")
+            raise ValueError(
+                f"AnchorRefresh.step({task!r}): x_t {tuple(x_t.shape)}, x0_pred {tuple(x0_pred.shape)} "
+                f"and scores {tuple(scores.shape)} must agree on (B, N)"
+            )
         tau = self.threshold(task)
         x_ddim = diffusion.step(x_t, x0_pred, t, t_prev)  # selective denoising (s > tau)
         refreshed = scores <= tau if tau > 0 else torch.zeros_like(scores, dtype=torch.bool)  # tau = 0 disables ARS

@@ -53,15 +53,15 @@ def move_boxes(box11: Tensor, cur_from_hist: Tensor, dt: Tensor) -> Tensor:
     """
     b = box11.double()
     rot, trans = cur_from_hist[:, None, :3, :3], cur_from_hist[:, None, :3, 3]  # (B, 1, 3, 3), (B, 1, 3)
-    centre = b[..., X:Z + 1].clone()
-    centre[..., :2] += b[..., VX:VY + 1] * dt[:, None, None]  # constant-velocity motion to the current time
+    centre = b[..., X : Z + 1].clone()
+    centre[..., :2] += b[..., VX : VY + 1] * dt[:, None, None]  # constant-velocity motion to the current time
     centre = (rot @ centre.unsqueeze(-1)).squeeze(-1) + trans  # (B, K, 3)
     cos_sin = (rot[..., :2, :2] @ b[..., [COS_YAW, SIN_YAW]].unsqueeze(-1)).squeeze(-1)  # (B, K, 2)
-    vel = (rot[..., :2, :2] @ b[..., VX:VY + 1].unsqueeze(-1)).squeeze(-1)  # (B, K, 2)
+    vel = (rot[..., :2, :2] @ b[..., VX : VY + 1].unsqueeze(-1)).squeeze(-1)  # (B, K, 2)
     out = b.clone()
-    out[..., X:Z + 1] = centre
+    out[..., X : Z + 1] = centre
     out[..., SIN_YAW], out[..., COS_YAW] = cos_sin[..., 1], cos_sin[..., 0]
-    out[..., VX:VY + 1] = vel
+    out[..., VX : VY + 1] = vel
     return out.to(box11.dtype)
 
 
@@ -106,10 +106,16 @@ class _Frame:
     ego2global: Tensor  # (B, 4, 4) float64
     valid: Tensor  # (B,) bool
 
-    def first_rows(self, n: int) -> "_Frame":
+    def first_rows(self, n: int) -> _Frame:
         """The frame restricted to batch rows [:n]."""
-        return _Frame({k: q[:n] for k, q in self.queries.items()}, {k: a[:n] for k, a in self.anchors.items()},
-                      self.t[:n], self.timestamp[:n], self.ego2global[:n], self.valid[:n])
+        return _Frame(
+            {k: q[:n] for k, q in self.queries.items()},
+            {k: a[:n] for k, a in self.anchors.items()},
+            self.t[:n],
+            self.timestamp[:n],
+            self.ego2global[:n],
+            self.valid[:n],
+        )
 
 
 class MemoryBank:
@@ -137,8 +143,9 @@ class MemoryBank:
         if mode not in MEMORY_MODES:
             raise ValueError(f"MemoryBank: mode={mode!r}; choose one of {MEMORY_MODES}")
         if set(self.topk) != set(self.anchor_shapes):
-            raise ValueError(f"MemoryBank: topk tasks {sorted(self.topk)} != anchor_shapes tasks "
-                             f"{sorted(self.anchor_shapes)}")
+            raise ValueError(
+                f"MemoryBank: topk tasks {sorted(self.topk)} != anchor_shapes tasks {sorted(self.anchor_shapes)}"
+            )
         if queue_len < 1 or frame_interval <= 0:
             raise ValueError(f"MemoryBank: queue_len={queue_len} must be >= 1, frame_interval={frame_interval} > 0")
         self.dim, self.queue_len, self.mode, self.frame_interval = dim, queue_len, mode, frame_interval
@@ -172,8 +179,15 @@ class MemoryBank:
         for frame in self._frames:
             frame.valid = frame.valid & ~mask.to(frame.valid.device)
 
-    def push(self, queries: dict[str, Tensor], anchors: dict[str, Tensor], scores: dict[str, Tensor],
-             t: Tensor, timestamp: Tensor, ego2global: Tensor) -> None:
+    def push(
+        self,
+        queries: dict[str, Tensor],
+        anchors: dict[str, Tensor],
+        scores: dict[str, Tensor],
+        t: Tensor,
+        timestamp: Tensor,
+        ego2global: Tensor,
+    ) -> None:
         """Store the top-k queries (B, N_task, C) and anchors (B, N_task, *shape) by scores (B, N_task) of a frame."""
         if self.mode == "off":
             return
@@ -186,16 +200,26 @@ class MemoryBank:
             if scores[task].shape[1] < k:
                 raise ValueError(f"MemoryBank.push: task {task!r} has {scores[task].shape[1]} queries < topk={k}")
             if anchors[task].shape[2:] != self.anchor_shapes[task] or queries[task].shape[-1] != self.dim:
-                raise ValueError(f"MemoryBank.push: task {task!r} anchors {tuple(anchors[task].shape)} / queries "
-                                 f"{tuple(queries[task].shape)} do not match (B, N, {self.anchor_shapes[task]}) / "
-                                 f"(B, N, {self.dim})")
+                raise ValueError(
+                    f"MemoryBank.push: task {task!r} anchors {tuple(anchors[task].shape)} / queries "
+                    f"{tuple(queries[task].shape)} do not match (B, N, {self.anchor_shapes[task]}) / "
+                    f"(B, N, {self.dim})"
+                )
             idx = scores[task].topk(k, dim=1).indices  # (B, k)
             kept_q[task] = _gather(queries[task], idx).detach()  # (B, k, C)
             kept_a[task] = _gather(anchors[task], idx).detach()  # (B, k, *shape)
         self._dtype = queries[next(iter(self.topk))].dtype
         self._anchor_dtype = anchors[next(iter(self.topk))].dtype
-        self._frames.appendleft(_Frame(kept_q, kept_a, t.detach().float(), timestamp.double(), ego2global.double(),
-                                       torch.ones(t.shape[0], dtype=torch.bool, device=t.device)))
+        self._frames.appendleft(
+            _Frame(
+                kept_q,
+                kept_a,
+                t.detach().float(),
+                timestamp.double(),
+                ego2global.double(),
+                torch.ones(t.shape[0], dtype=torch.bool, device=t.device),
+            )
+        )
 
     def read(self, ego2global_cur: Tensor, timestamp_cur: Tensor) -> MemoryReadout | None:
         """The n slots as seen from the current frame (anchors moved into its ego frame); None when mode is off."""
@@ -224,19 +248,33 @@ class MemoryBank:
         frame = self._frames[i]
         cur_from_hist = torch.linalg.inv(ego2global_cur) @ frame.ego2global  # (B, 4, 4)
         dt = timestamp_cur - frame.timestamp  # (B,) seconds
-        anchors = {task: move_boxes(a, cur_from_hist, dt) if task in self.box_tasks else move_points(a, cur_from_hist)
-                   for task, a in frame.anchors.items()}
+        anchors = {
+            task: move_boxes(a, cur_from_hist, dt) if task in self.box_tasks else move_points(a, cur_from_hist)
+            for task, a in frame.anchors.items()
+        }
         queries = torch.cat([frame.queries[task] for task in self.topk], dim=1)  # (B, K_total, C)
-        return {"queries": queries, "anchors": anchors, "t": frame.t, "dk": (dt / self.frame_interval).float(),
-                "valid": frame.valid}
+        return {
+            "queries": queries,
+            "anchors": anchors,
+            "t": frame.t,
+            "dk": (dt / self.frame_interval).float(),
+            "valid": frame.valid,
+        }
 
     def _empty_slot(self, batch: int, device) -> dict:
         zeros = torch.zeros(batch, device=device)
-        anchors = {task: torch.zeros(batch, k, *self.anchor_shapes[task], device=device, dtype=self._anchor_dtype)
-                   for task, k in self.topk.items()}
+        anchors = {
+            task: torch.zeros(batch, k, *self.anchor_shapes[task], device=device, dtype=self._anchor_dtype)
+            for task, k in self.topk.items()
+        }
         queries = torch.zeros(batch, self.tokens_per_slot, self.dim, device=device, dtype=self._dtype)
-        return {"queries": queries, "anchors": anchors, "t": zeros, "dk": zeros,
-                "valid": torch.zeros(batch, dtype=torch.bool, device=device)}
+        return {
+            "queries": queries,
+            "anchors": anchors,
+            "t": zeros,
+            "dk": zeros,
+            "valid": torch.zeros(batch, dtype=torch.bool, device=device),
+        }
 
 
 def _gather(x: Tensor, idx: Tensor) -> Tensor:

@@ -39,8 +39,11 @@ from united.model.sampler import AnchorRefresh
 from united.model.temporal import MemoryBank, TemporalTransition
 
 FLAVOURS = {"trajectory": {"plan": "plan"}, "path_speed": {"path": "path", "traj": "plan"}}  # group -> target
-PARADIGM_CHOICES = {"layout": ("unified", "separate"), "perception": ("diffusion", "regression"),
-                    "planning": ("diffusion", "regression")}
+PARADIGM_CHOICES = {
+    "layout": ("unified", "separate"),
+    "perception": ("diffusion", "regression"),
+    "planning": ("diffusion", "regression"),
+}
 REFINE_CHOICES = ("anchor", "sample")  # what the first decoder block's heads refine (module docstring)
 ARS_KEYS = {"agent": "detection", "map": "map"}  # the planning groups use "planning"
 FRAME_INTERVAL = 0.5  # seconds per waypoint of the planning / speed targets
@@ -51,14 +54,14 @@ def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
     """(..., P, 2) waypoints from the ego origin -> (..., P, 3) x, y, yaw: the tangent at each waypoint, i.e. the
     mean of its two adjacent unit chords (exact on a circular arc; the last waypoint uses its own chord). Where the
     trajectory does not move, the previous yaw is kept (0, the ego heading, before the first move)."""
-    q = torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)           # (..., P + 1, 2)
-    chord = q[..., 1:, :] - q[..., :-1, :]                                          # (..., P, 2) k-1 -> k
+    q = torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)  # (..., P + 1, 2)
+    chord = q[..., 1:, :] - q[..., :-1, :]  # (..., P, 2) k-1 -> k
     unit = chord / chord.norm(dim=-1, keepdim=True).clamp(min=1e-9)
-    tangent = unit + torch.cat([unit[..., 1:, :], unit[..., -1:, :]], dim=-2)       # (..., P, 2)
+    tangent = unit + torch.cat([unit[..., 1:, :], unit[..., -1:, :]], dim=-2)  # (..., P, 2)
     moving = tangent.norm(dim=-1) > 1e-6
     yaw = torch.atan2(tangent[..., 1], tangent[..., 0])
     index = torch.arange(1, yaw.shape[-1] + 1, device=yaw.device)
-    last_moving = torch.where(moving, index, 0).cummax(dim=-1).values                # 0: not moved yet
+    last_moving = torch.where(moving, index, 0).cummax(dim=-1).values  # 0: not moved yet
     yaw = torch.cat([torch.zeros_like(yaw[..., :1]), yaw], dim=-1).gather(-1, last_moving)
     return torch.cat([points, yaw.unsqueeze(-1)], dim=-1)
 
@@ -79,11 +82,26 @@ class UniTeD(nn.Module):
         refine_from: "anchor" | "sample": the first block refines each query's clean anchor or the noisy x_t.
     """
 
-    def __init__(self, anchors: dict, planning_flavour: str = "trajectory", backbone=None, diffusion=None,
-                 normalizer=None, dim: int = 256, num_blocks: int = 6, num_heads: int = 8, num_views: int = 6,
-                 num_levels: int = 4, image_hw=(352, 640), paradigm: dict | None = None, memory: dict | None = None,
-                 ars: dict | None = None, decoder: dict | None = None, loss_weights: dict | None = None,
-                 refine_from: str = "anchor"):
+    def __init__(
+        self,
+        anchors: dict,
+        planning_flavour: str = "trajectory",
+        backbone=None,
+        diffusion=None,
+        normalizer=None,
+        dim: int = 256,
+        num_blocks: int = 6,
+        num_heads: int = 8,
+        num_views: int = 6,
+        num_levels: int = 4,
+        image_hw=(352, 640),
+        paradigm: dict | None = None,
+        memory: dict | None = None,
+        ars: dict | None = None,
+        decoder: dict | None = None,
+        loss_weights: dict | None = None,
+        refine_from: str = "anchor",
+    ):
         super().__init__()
         if planning_flavour not in FLAVOURS:
             raise ValueError(f"planning_flavour={planning_flavour!r}; choose one of {sorted(FLAVOURS)}")
@@ -108,15 +126,24 @@ class UniTeD(nn.Module):
         memory = {"mode": "ttm", "queue_len": 3, **(memory or {})}
         self.memory_mode, self.queue_len = memory["mode"], memory["queue_len"]
         topk = memory.get("topk") or {}
-        self.memory_topk = {t: min(topk.get(t, math.ceil(self.num_anchors(t) / 3)), self.num_anchors(t))
-                            for t in self.tasks}
+        self.memory_topk = {
+            t: min(topk.get(t, math.ceil(self.num_anchors(t) / 3)), self.num_anchors(t)) for t in self.tasks
+        }
         self.ttm = TemporalTransition(dim) if self.memory_mode == "ttm" else None
         self.new_memory()  # validates the memory options early
 
         points = {t: self.anchor(t).shape[1] if t != "agent" else AGENT_DIM for t in self.tasks}
-        kw = dict(normalizer=self.normalizer, dim=dim, num_blocks=num_blocks, num_heads=num_heads,
-                  num_views=num_views, num_levels=num_levels, temporal=self.memory_mode != "off", **(decoder or {}))
-        groups = ([self.tasks] if self.paradigm["layout"] == "unified" else [PERCEPTION_TASKS, self.plan_tasks])
+        kw = dict(
+            normalizer=self.normalizer,
+            dim=dim,
+            num_blocks=num_blocks,
+            num_heads=num_heads,
+            num_views=num_views,
+            num_levels=num_levels,
+            temporal=self.memory_mode != "off",
+            **(decoder or {}),
+        )
+        groups = [self.tasks] if self.paradigm["layout"] == "unified" else [PERCEPTION_TASKS, self.plan_tasks]
         self.decoders = nn.ModuleList(UnifiedDiffusionDecoder({t: points[t] for t in g}, **kw) for g in groups)
 
         ars = {"enabled": True, "detection": 0.30, "map": 0.45, "motion": 0.30, "planning": 0.30, **(ars or {})}
@@ -126,7 +153,7 @@ class UniTeD(nn.Module):
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
-    def from_preset(cls, name: str, **overrides) -> "UniTeD":
+    def from_preset(cls, name: str, **overrides) -> UniTeD:
         """Build from the `presets` registry; dict-valued overrides are merged into the preset's dicts."""
         kwargs = get_preset(name)
         kwargs.pop("anchor_counts")
@@ -157,8 +184,10 @@ class UniTeD(nn.Module):
             a = load_anchor(task, anchors[task])
             want = shapes[task]
             if a.dim() != 1 + len(want) or any(w is not None and w != s for w, s in zip(want, a.shape[1:])):
-                raise ValueError(f"UniTeD: anchors[{task!r}] has shape {tuple(a.shape)}, expected (N, "
-                                 f"{', '.join('P' if w is None else str(w) for w in want)})")
+                raise ValueError(
+                    f"UniTeD: anchors[{task!r}] has shape {tuple(a.shape)}, expected (N, "
+                    f"{', '.join('P' if w is None else str(w) for w in want)})"
+                )
             self.register_buffer(f"anchor_{task}", a)  # frozen prior, as DiffusionDrive
 
     def anchor(self, task: str) -> torch.Tensor:
@@ -172,14 +201,21 @@ class UniTeD(nn.Module):
 
     def new_memory(self) -> MemoryBank:
         shapes = {t: tuple(self.anchor(t).shape[1:]) for t in self.tasks}
-        return MemoryBank(self.dim, self.memory_topk, shapes, self.queue_len,
-                          self.memory_mode, box_tasks=("agent",), frame_interval=FRAME_INTERVAL)
+        return MemoryBank(
+            self.dim,
+            self.memory_topk,
+            shapes,
+            self.queue_len,
+            self.memory_mode,
+            box_tasks=("agent",),
+            frame_interval=FRAME_INTERVAL,
+        )
 
     # ------------------------------------------------------------------ shared pieces
     def extract(self, img: torch.Tensor) -> list[list[torch.Tensor]]:
         """img (B, T', V, 3, H, W) -> per frame a list of FPN levels (B*V, C, H_l, W_l); one backbone call."""
         B, T, V = img.shape[:3]
-        levels = self.backbone(img.flatten(0, 2))                                   # [(B*T'*V, C, H_l, W_l)]
+        levels = self.backbone(img.flatten(0, 2))  # [(B*T'*V, C, H_l, W_l)]
         return [[f.unflatten(0, (B, T, V))[:, k].flatten(0, 1) for f in levels] for k in range(T)]
 
     def encode(self, task: str, anchor: torch.Tensor) -> torch.Tensor:
@@ -206,8 +242,10 @@ class UniTeD(nn.Module):
             feat = self.ttm(readout.slot_queries(), readout.t_hist, t_cur, readout.dk).flatten(1, 2)
         owner = {t: dec for dec in self.decoders for t in dec.tasks}
         B, n = readout.t_hist.shape
-        pos = torch.cat([owner[t].embed_anchor(t, a.flatten(1, 2)).view(B, n, a.shape[2], -1)
-                         for t, a in readout.anchors.items()], dim=2)               # (B, n, K_total, C)
+        pos = torch.cat(
+            [owner[t].embed_anchor(t, a.flatten(1, 2)).view(B, n, a.shape[2], -1) for t, a in readout.anchors.items()],
+            dim=2,
+        )  # (B, n, K_total, C)
         return Tokens(feat, pos.flatten(1, 2), readout.valid)
 
     @staticmethod
@@ -225,17 +263,20 @@ class UniTeD(nn.Module):
         """One denoising pass of every decoder. x: task -> normalised anchors (B, N, ...); t (B,) diffusion level of
         the diffused tasks (regression tasks use t = 0). Returns the per-block outputs and final tokens per task."""
         zero = torch.zeros_like(t)
-        cond = {k: self.t_embedder(t if self.diffused(k) else zero) for k in self.tasks}    # task -> (B, C)
+        cond = {k: self.t_embedder(t if self.diffused(k) else zero) for k in self.tasks}  # task -> (B, C)
         ego = frame["ego_status"] / frame["ego_status"].new_tensor(EGO_STATUS_SCALE)
-        plan_extra = (self.command_embed(frame["command"]) + self.ego_embed(ego))[:, None]             # (B, 1, C)
+        plan_extra = (self.command_embed(frame["command"]) + self.ego_embed(ego))[:, None]  # (B, 1, C)
         extra = {k: plan_extra for k in self.plan_tasks}
         memory = self.memory_tokens(readout, t)
         blocks, tokens, context, seen = None, {}, None, []
         for dec in self.decoders:
             seen += dec.tasks  # a decoder reads the history of its own tasks and of the decoders before it
             anchors = {k: self.decode(k, x[k]) for k in dec.tasks}
-            refs = ({k: self.decode(k, self.prior(k)).expand_as(anchors[k]) for k in dec.tasks}
-                    if self.refine_from == "anchor" else None)
+            refs = (
+                {k: self.decode(k, self.prior(k)).expand_as(anchors[k]) for k in dec.tasks}
+                if self.refine_from == "anchor"
+                else None
+            )
             history = self.history_of(memory, readout, seen)
             outs, final = dec(DecoderInputs(anchors, cond, frame["views"], extra, history, context, refs))
             blocks = outs if blocks is None else [{**a, **b} for a, b in zip(blocks, outs)]
@@ -256,13 +297,22 @@ class UniTeD(nn.Module):
         return x
 
     def push_memory(self, bank: MemoryBank, last: dict, tokens: dict, t, timestamp, ego2global) -> None:
-        bank.push({k: tokens[k] for k in self.tasks}, {k: last[k]["anchor"] for k in self.tasks},
-                  {k: self.scores(k, last) for k in self.tasks}, t, timestamp, ego2global)
+        bank.push(
+            {k: tokens[k] for k in self.tasks},
+            {k: last[k]["anchor"] for k in self.tasks},
+            {k: self.scores(k, last) for k in self.tasks},
+            t,
+            timestamp,
+            ego2global,
+        )
 
     def frame_inputs(self, batch: dict, features, k: int) -> dict:
         """Frame k's decoder inputs; its MultiViewFeatures are built here once and serve every denoising step."""
-        return {"views": MultiViewFeatures.build(features, batch["ego2img"][:, k], self.image_hw),
-                "command": batch["command"], "ego_status": batch["ego_status"]}
+        return {
+            "views": MultiViewFeatures.build(features, batch["ego2img"][:, k], self.image_hw),
+            "command": batch["command"],
+            "ego_status": batch["ego_status"],
+        }
 
     def sample_t(self, B: int, device) -> torch.Tensor:
         if not any(self.diffused(k) for k in self.tasks):
@@ -272,18 +322,20 @@ class UniTeD(nn.Module):
     # ------------------------------------------------------------------ training
     def forward(self, batch: dict) -> dict[str, torch.Tensor]:
         """Training step: history frames (no grad, independent t) fill the memory, then the current frame."""
-        img = batch["img"]                                                           # (B, T, V, 3, H, W)
+        img = batch["img"]  # (B, T, V, 3, H, W)
         B, T = img.shape[:2]
         bank = self.new_memory()
         if self.memory_mode != "off" and T > 1:
             with torch.no_grad():
                 for k, feats in enumerate(self.extract(img[:, :-1])):
                     t_k = self.sample_t(B, img.device)
-                    blocks, tokens = self.decode_pass(self.clean_or_noisy(B, t_k), t_k,
-                                                      self.frame_inputs(batch, feats, k),
-                                                      bank.read(batch["ego2global"][:, k], batch["timestamp"][:, k]))
-                    self.push_memory(bank, blocks[-1], tokens, t_k, batch["timestamp"][:, k],
-                                     batch["ego2global"][:, k])
+                    blocks, tokens = self.decode_pass(
+                        self.clean_or_noisy(B, t_k),
+                        t_k,
+                        self.frame_inputs(batch, feats, k),
+                        bank.read(batch["ego2global"][:, k], batch["timestamp"][:, k]),
+                    )
+                    self.push_memory(bank, blocks[-1], tokens, t_k, batch["timestamp"][:, k], batch["ego2global"][:, k])
                     bank.reset(~batch["frame_valid"][:, k])  # padded history before the scene start
         t = self.sample_t(B, img.device)
         feats = self.extract(img[:, -1:])[0]
@@ -308,8 +360,12 @@ class UniTeD(nn.Module):
         frame = self.frame_inputs(batch, self.extract(img[:, -1:])[0], T - 1)
         readout = bank.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
         priors = {k: self.prior(k) for k in self.tasks}
-        x = {k: self.diffusion.init_sample(p.expand(B, *p.shape), generator).clamp(-1, 1) if self.diffused(k)
-             else p.expand(B, *p.shape) for k, p in priors.items()}
+        x = {
+            k: self.diffusion.init_sample(p.expand(B, *p.shape), generator).clamp(-1, 1)
+            if self.diffused(k)
+            else p.expand(B, *p.shape)
+            for k, p in priors.items()
+        }
         intermediates = []
         for t, t_prev in self.schedule():
             blocks, tokens = self.decode_pass(x, torch.full((B,), t, device=img.device), frame, readout)
@@ -317,15 +373,33 @@ class UniTeD(nn.Module):
             for k in self.tasks:
                 if self.diffused(k):
                     x0 = self.encode(k, last[k]["anchor"]).clamp(-1, 1)
-                    x[k], refreshed[k] = self.ars.step(self.diffusion, x[k], x0, self.scores(k, last), priors[k],
-                                                       t, t_prev, k, generator)
+                    x[k], refreshed[k] = self.ars.step(
+                        self.diffusion, x[k], x0, self.scores(k, last), priors[k], t, t_prev, k, generator
+                    )
             plan = self.plan_outputs(last)
-            intermediates.append({"t": t, "t_prev": t_prev, "candidates": plan["candidates"],
-                                  "selected": plan["traj"], "refreshed": refreshed})
-        self.push_memory(bank, last, tokens, torch.full((B,), t, device=img.device),
-                         batch["timestamp"][:, -1], batch["ego2global"][:, -1])
-        return {**self.perception_outputs(last), "plan": self.plan_outputs(last), "memory": bank,
-                "intermediates": intermediates}
+            intermediates.append(
+                {
+                    "t": t,
+                    "t_prev": t_prev,
+                    "candidates": plan["candidates"],
+                    "selected": plan["traj"],
+                    "refreshed": refreshed,
+                }
+            )
+        self.push_memory(
+            bank,
+            last,
+            tokens,
+            torch.full((B,), t, device=img.device),
+            batch["timestamp"][:, -1],
+            batch["ego2global"][:, -1],
+        )
+        return {
+            **self.perception_outputs(last),
+            "plan": self.plan_outputs(last),
+            "memory": bank,
+            "intermediates": intermediates,
+        }
 
     def perception_outputs(self, last: dict) -> dict:
         boxes, velocity = decode_box(last["agent"]["anchor"])
@@ -338,15 +412,23 @@ class UniTeD(nn.Module):
 
     def plan_outputs(self, last: dict) -> dict:
         """Highest-scoring candidate per group; yaw from the waypoint direction; B2D adds path and speed."""
+
         def select(group):
-            cand, score = last[group]["anchor"], last[group]["logits"][..., 0].sigmoid()   # (B, N, P, 2), (B, N)
+            cand, score = last[group]["anchor"], last[group]["logits"][..., 0].sigmoid()  # (B, N, P, 2), (B, N)
             return cand, score, cand[torch.arange(cand.shape[0]), score.argmax(dim=1)]
+
         if self.plan_tasks == ("plan",):
             cand, score, best = select("plan")
             return {"traj": yaw_from_waypoints(best), "candidates": cand, "scores": score}
         cand, score, best = select("traj")
         path_cand, path_score, path = select("path")
         prev = torch.cat([torch.zeros_like(best[:, :1]), best[:, :-1]], dim=1)
-        return {"traj": yaw_from_waypoints(best), "candidates": cand, "scores": score, "path": path,
-                "path_candidates": path_cand, "path_scores": path_score,
-                "speed": (best - prev).norm(dim=-1) / FRAME_INTERVAL}
+        return {
+            "traj": yaw_from_waypoints(best),
+            "candidates": cand,
+            "scores": score,
+            "path": path,
+            "path_candidates": path_cand,
+            "path_scores": path_score,
+            "speed": (best - prev).norm(dim=-1) / FRAME_INTERVAL,
+        }

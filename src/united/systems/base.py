@@ -6,7 +6,8 @@ training, streaming memory, optimisation, seeding and checkpoint metadata are wr
 from __future__ import annotations
 
 import zlib
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import lightning as L
 import torch
@@ -67,8 +68,9 @@ class DrivingSystem(L.LightningModule):
         check_finite_losses(losses, self.global_step)
         batch_size = batch["img"].shape[0]
         for name, value in losses.items():
-            self.log(f"train/{name}", value, batch_size=batch_size, prog_bar=name == "loss",
-                     on_step=True, on_epoch=True)
+            self.log(
+                f"train/{name}", value, batch_size=batch_size, prog_bar=name == "loss", on_step=True, on_epoch=True
+            )
         return losses["loss"]
 
     # ---------------------------------------------------------------- streaming evaluation
@@ -113,16 +115,18 @@ class DrivingSystem(L.LightningModule):
     def configure_optimizers(self) -> dict:
         backbone = [p for n, p in self.net.named_parameters() if p.requires_grad and n.startswith("backbone.")]
         rest = [p for n, p in self.net.named_parameters() if p.requires_grad and not n.startswith("backbone.")]
-        optimizer = self.optimizer_factory(params=[{"params": rest},
-                                                   {"params": backbone, "lr_mult": self.backbone_lr_mult}])
+        optimizer = self.optimizer_factory(
+            params=[{"params": rest}, {"params": backbone, "lr_mult": self.backbone_lr_mult}]
+        )
         base_lr = optimizer.param_groups[0]["lr"]
         for group in optimizer.param_groups:
             group["lr"] = base_lr * group.get("lr_mult", 1.0)
             group["initial_lr"] = group["lr"]
         if self.scheduler_factory is None:
             return {"optimizer": optimizer}
-        scheduler = self.scheduler_factory(optimizer=optimizer,
-                                           total_steps=int(self.trainer.estimated_stepping_batches))
+        scheduler = self.scheduler_factory(
+            optimizer=optimizer, total_steps=int(self.trainer.estimated_stepping_batches)
+        )
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
 
     # ---------------------------------------------------------------- checkpoints

@@ -15,8 +15,15 @@ class Bench2DriveSystem(DrivingSystem):
     primary_metric = "openloop"
 
     def build_metrics(self) -> nn.ModuleDict:
-        return nn.ModuleDict({"openloop": OpenLoopPlanning(), "path_speed": PathSpeedErrors(),
-                              "det": DetectionMAP(classes="present"), "map": MapAP(), "motion": MotionMetric()})
+        return nn.ModuleDict(
+            {
+                "openloop": OpenLoopPlanning(),
+                "path_speed": PathSpeedErrors(),
+                "det": DetectionMAP(classes="present"),
+                "map": MapAP(),
+                "motion": MotionMetric(),
+            }
+        )
 
     def update_metrics(self, metrics: nn.ModuleDict, batch: dict, pred: dict, stage: str) -> None:
         plan = pred["plan"]

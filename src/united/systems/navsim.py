@@ -26,15 +26,24 @@ class NavsimSystem(DrivingSystem):
         self.pdm_stream = PDMStream()
 
     def build_metrics(self) -> nn.ModuleDict:
-        return nn.ModuleDict({"pdm": PDMSMetric(self.pdm_version), "det": DetectionMAP(classes="present"),
-                              "map": MapAP(), "motion": MotionMetric(), "openloop": OpenLoopPlanning()})
+        return nn.ModuleDict(
+            {
+                "pdm": PDMSMetric(self.pdm_version),
+                "det": DetectionMAP(classes="present"),
+                "map": MapAP(),
+                "motion": MotionMetric(),
+                "openloop": OpenLoopPlanning(),
+            }
+        )
 
     def update_metrics(self, metrics: nn.ModuleDict, batch: dict, pred: dict, stage: str) -> None:
-        trajectories = pred["plan"]["traj"].detach().cpu().double().numpy()               # (B, 8, 3)
+        trajectories = pred["plan"]["traj"].detach().cpu().double().numpy()  # (B, 8, 3)
         self.record_plans(batch["token"], trajectories)
         dataset = split_dataset(self.trainer.datamodule, "val" if stage == "val" else "test")
-        items = [self.pdm_stream.item(dataset.get_clip(int(i)), traj)
-                 for i, traj in zip(batch["sample_index"].tolist(), trajectories)]
+        items = [
+            self.pdm_stream.item(dataset.get_clip(int(i)), traj)
+            for i, traj in zip(batch["sample_index"].tolist(), trajectories)
+        ]
         metrics["pdm"].update(batch["token"], score_many(items, self.pdm_version, workers=self.score_workers))
         update_perception(metrics, batch, pred)
         metrics["openloop"].update(pred["plan"]["traj"][:, :6], batch)

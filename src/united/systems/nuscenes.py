@@ -14,8 +14,15 @@ class NuScenesSystem(DrivingSystem):
     primary_metric = "det"
 
     def build_metrics(self) -> nn.ModuleDict:
-        return nn.ModuleDict({"det": DetectionMAP(), "tracking": TrackingAMOTA(), "map": MapAP(),
-                              "motion": MotionMetric(), "openloop": OpenLoopPlanning()})
+        return nn.ModuleDict(
+            {
+                "det": DetectionMAP(),
+                "tracking": TrackingAMOTA(),
+                "map": MapAP(),
+                "motion": MotionMetric(),
+                "openloop": OpenLoopPlanning(),
+            }
+        )
 
     def update_metrics(self, metrics: nn.ModuleDict, batch: dict, pred: dict, stage: str) -> None:
         self.record_plans(batch["token"], pred["plan"]["traj"].detach().cpu().numpy())

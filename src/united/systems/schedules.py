@@ -7,8 +7,13 @@ import math
 import torch
 
 
-def warmup_cosine(optimizer: torch.optim.Optimizer, total_steps: int, warmup_steps: int = 500,
-                  min_lr_ratio: float = 1e-3, warmup_ratio: float = 1 / 3) -> torch.optim.lr_scheduler.LambdaLR:
+def warmup_cosine(
+    optimizer: torch.optim.Optimizer,
+    total_steps: int,
+    warmup_steps: int = 500,
+    min_lr_ratio: float = 1e-3,
+    warmup_ratio: float = 1 / 3,
+) -> torch.optim.lr_scheduler.LambdaLR:
     """Linear warm-up from ``warmup_ratio`` then cosine decay to ``min_lr_ratio`` (SparseDrive's schedule)."""
     warmup_steps = min(warmup_steps, max(total_steps // 10, 1))
 

@@ -24,8 +24,9 @@ class LastCheckpoint(Checkpoint):
 
     def __init__(self, dirpath: str | Path, every_n_train_steps: int | None = None, filename: str = "last.ckpt"):
         if every_n_train_steps is not None and (not isinstance(every_n_train_steps, int) or every_n_train_steps < 1):
-            raise ValueError(f"LastCheckpoint: every_n_train_steps must be a positive integer or null, "
-                             f"got {every_n_train_steps!r}")
+            raise ValueError(
+                f"LastCheckpoint: every_n_train_steps must be a positive integer or null, got {every_n_train_steps!r}"
+            )
         self.path = Path(dirpath) / filename
         self.every_n_train_steps = every_n_train_steps
         self._saved: tuple[int, bool] | None = None  # (global step, at an epoch end) of the file on disk
@@ -65,8 +66,10 @@ class LastCheckpoint(Checkpoint):
         else:
             if self._saved is None or self._saved[0] != trainer.global_step:
                 self.save(trainer, epoch_end=False)
-            message = (f"{name}: the training state at step {trainer.global_step} is saved in {self.path}\n"
-                       f"resume with: python -m united.train <the same overrides> ckpt_path={self.path}")
+            message = (
+                f"{name}: the training state at step {trainer.global_step} is saved in {self.path}\n"
+                f"resume with: python -m united.train <the same overrides> ckpt_path={self.path}"
+            )
         if trainer.is_global_zero:
             print(f"\n{message}", flush=True)
 
@@ -79,8 +82,7 @@ class LastCheckpoint(Checkpoint):
         if self._stop_requested:  # the second Ctrl-C: stop now
             raise KeyboardInterrupt
         self._stop_requested = True
-        print("\nCtrl-C: stopping after this training step and saving last.ckpt (Ctrl-C again to stop now)",
-              flush=True)
+        print("\nCtrl-C: stopping after this training step and saving last.ckpt (Ctrl-C again to stop now)", flush=True)
 
     def _restore_sigint(self) -> None:
         if self._previous_sigint is not None:

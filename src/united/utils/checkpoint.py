@@ -55,11 +55,15 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         # torch's own text advises weights_only=False, i.e. running the file's code: not repeated here
         found = re.search(r"GLOBAL (\S+)", str(err))
         if found:
-            raise UnsafeCheckpointError(f"checkpoint {path} refused: it holds the Python object {found.group(1)}, "
-                                        "and loading it could run code; a checkpoint holds tensors and plain data "
-                                        "only") from None
-        raise CheckpointError(f"checkpoint {path} is not a readable checkpoint (not a torch.save archive of "
-                              "tensors and plain data; corrupted or another format)") from None
+            raise UnsafeCheckpointError(
+                f"checkpoint {path} refused: it holds the Python object {found.group(1)}, "
+                "and loading it could run code; a checkpoint holds tensors and plain data "
+                "only"
+            ) from None
+        raise CheckpointError(
+            f"checkpoint {path} is not a readable checkpoint (not a torch.save archive of "
+            "tensors and plain data; corrupted or another format)"
+        ) from None
     except (RuntimeError, EOFError, ValueError, OSError) as err:
         reason = (str(err).splitlines() or [type(err).__name__])[0]
         raise CheckpointError(f"checkpoint {path} is truncated or corrupted: {reason}") from None
@@ -114,7 +118,7 @@ def allowed_targets() -> dict[str, frozenset[str]]:
             for source in sources:
                 for path, names in list(targets.items()):
                     if path == source or path.startswith(source + "."):
-                        placed = targets.setdefault(dest + path[len(source):], set())
+                        placed = targets.setdefault(dest + path[len(source) :], set())
                         if not names <= placed:
                             placed |= names
                             changed = True
@@ -137,8 +141,9 @@ def _check_plain(node: Any, key: str, path: Path) -> None:
         if "${" in node:  # a resolved config has none; a resolver would run at access
             raise UnsafeCheckpointError(f"checkpoint {path}: united_config.{where} holds an interpolation {node!r}")
     elif node is not None and not isinstance(node, (bool, int, float)):
-        raise UnsafeCheckpointError(f"checkpoint {path}: united_config.{where} is a {type(node).__name__}, "
-                                    "not plain config data")
+        raise UnsafeCheckpointError(
+            f"checkpoint {path}: united_config.{where} is a {type(node).__name__}, not plain config data"
+        )
 
 
 def _check_targets(node: Any, key: str, path: Path, allowed: dict[str, frozenset[str]]) -> None:
@@ -148,7 +153,8 @@ def _check_targets(node: Any, key: str, path: Path, allowed: dict[str, frozenset
                 raise UnsafeCheckpointError(
                     f"checkpoint {path} refused: united_config.{_join(key, k)} = {value!r} is not a target that "
                     f"the project's conf/ tree names at '{key or '<root>'}' (a stored config contributes values, "
-                    "never callables)")
+                    "never callables)"
+                )
             _check_targets(value, _join(key, k), path, allowed)
     elif isinstance(node, (list, tuple)):
         for value in node:
@@ -161,7 +167,8 @@ def united_config(checkpoint: dict, path: str | Path) -> dict:
     if stored is None:
         raise CheckpointMismatchError(
             f"checkpoint {path} carries no 'united_config' (it was not written by united.train), so the model it "
-            "holds is unknown")
+            "holds is unknown"
+        )
     if not isinstance(stored, dict):
         raise CheckpointMismatchError(f"checkpoint {path}: united_config is a {type(stored).__name__}, not a mapping")
     _check_plain(stored, "", Path(path))
@@ -204,7 +211,8 @@ def load_weights(system: torch.nn.Module, checkpoint: dict, path: str | Path) ->
         raise CheckpointMismatchError(
             f"checkpoint {path} does not fit this model: missing keys {result.missing_keys[:10]}"
             f"{' ...' if len(result.missing_keys) > 10 else ''}, unexpected keys {result.unexpected_keys[:10]}"
-            f"{' ...' if len(result.unexpected_keys) > 10 else ''}")
+            f"{' ...' if len(result.unexpected_keys) > 10 else ''}"
+        )
 
 
 def load_checkpoint(path: str | Path, map_location: str = "cpu") -> tuple[torch.nn.Module, DictConfig]:

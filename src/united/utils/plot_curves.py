@@ -15,8 +15,13 @@ import csv
 import math
 from pathlib import Path
 
-CURVES = (("val/pdms", "val PDMS"), ("val/epdms", "val EPDMS"), ("val/det/mAP", "val detection mAP"),
-          ("val/map/mAP", "val map mAP"), ("train/loss_epoch", "train loss (epoch mean)"))
+CURVES = (
+    ("val/pdms", "val PDMS"),
+    ("val/epdms", "val EPDMS"),
+    ("val/det/mAP", "val detection mAP"),
+    ("val/map/mAP", "val map mAP"),
+    ("train/loss_epoch", "train loss (epoch mean)"),
+)
 
 
 def find_metrics_csv(path: Path) -> Path:
@@ -25,8 +30,9 @@ def find_metrics_csv(path: Path) -> Path:
         return path
     found = sorted(path.glob("csv/version_*/metrics.csv"), key=lambda p: int(p.parent.name.split("_")[-1]))
     if not found:
-        raise FileNotFoundError(f"plot_curves: no csv/version_*/metrics.csv under {path} (was the run logged with "
-                                "logger=csv, the default?)")
+        raise FileNotFoundError(
+            f"plot_curves: no csv/version_*/metrics.csv under {path} (was the run logged with logger=csv, the default?)"
+        )
     return found[-1]
 
 
@@ -48,6 +54,7 @@ def read_curves(metrics_csv: Path) -> dict[str, list[tuple[int, float]]]:
 def plot(curves: dict[str, list[tuple[int, float]]], out: Path, title: str = "") -> Path:
     """One panel per curve present, epochs on the x axis."""
     import matplotlib
+
     matplotlib.use("Agg")  # files only, no display
     import matplotlib.pyplot as plt
 
@@ -63,7 +70,7 @@ def plot(curves: dict[str, list[tuple[int, float]]], out: Path, title: str = "")
         ax.set_title(label)
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(shown):]:
+    for ax in list(axes.flat)[len(shown) :]:
         ax.axis("off")
     fig.suptitle(title)
     fig.tight_layout()

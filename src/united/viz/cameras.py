@@ -22,8 +22,17 @@ def _plot_projected(ax, points: np.ndarray, ego2img: np.ndarray, style: str, **k
     ax.plot(np.where(ok[0], uv[0, :, 0], np.nan), np.where(ok[0], uv[0, :, 1], np.nan), style, **kw)
 
 
-def draw_camera(ax, image: np.ndarray, name: str, ego2img: np.ndarray, boxes: np.ndarray | None = None,
-                lines=(), line_labels=(), trajectory: np.ndarray | None = None, box_color: str = "tab:red") -> None:
+def draw_camera(
+    ax,
+    image: np.ndarray,
+    name: str,
+    ego2img: np.ndarray,
+    boxes: np.ndarray | None = None,
+    lines=(),
+    line_labels=(),
+    trajectory: np.ndarray | None = None,
+    box_color: str = "tab:red",
+) -> None:
     """One camera image (H, W, 3) with (N, 7) boxes, map lines on the ground and a trajectory (P, >= 2) projected
     through its (4, 4) ego -> pixel matrix."""
     ax.imshow(image)

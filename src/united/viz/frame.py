@@ -20,8 +20,16 @@ def frame_figure(f: Frame, extent: Extent = DEFAULT_EXTENT) -> Figure:
     fig = Figure(figsize=(max(3 * cols, 8), 9))
     ego2img = f.cameras.ego2img
     for v, (image, name) in enumerate(zip(images, f.cameras.names)):
-        draw_camera(fig.add_subplot(4, cols, v + 1), image, name, ego2img[v], f.agents.boxes, f.map.lines,
-                    f.map.line_labels, f.ego_future.poses[f.ego_future.valid])
+        draw_camera(
+            fig.add_subplot(4, cols, v + 1),
+            image,
+            name,
+            ego2img[v],
+            f.agents.boxes,
+            f.map.lines,
+            f.map.line_labels,
+            f.ego_future.poses[f.ego_future.valid],
+        )
     draw_frame(fig.add_subplot(2, 1, 2), f, extent)
     fig.tight_layout()
     return fig

@@ -21,14 +21,18 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--image-size", type=int, nargs=2, default=(96, 192), metavar=("H", "W"))
     for flag in ("lighting", "noise", "occlusion"):
         p.add_argument(f"--{flag}", action="store_true", help=f"robustness: {flag} perturbation")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace a world of other settings in --out (the same settings are kept without it)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a world of other settings in --out (the same settings are kept without it)",
+    )
     p.add_argument("--show", metavar="DIR", help="draw one frame of the dataset in DIR to --out")
     p.add_argument("--scene", default=None)
     p.add_argument("--frame", type=int, default=0)
     args = p.parse_args(argv)
     if args.show:
         from united.data.synthetic.show import show_frame
+
         print(show_frame(args.show, args.out, args.scene, args.frame))
         return
     if args.scenes < 1 or args.frames < 1 or min(args.image_size) < 8:

@@ -8,8 +8,21 @@ import numpy as np
 import shapely
 
 from united.data.geometry import pose_matrix, rotate_vectors, transform_boxes, transform_points, wrap_angle
-from united.data.schema import (AGENT_FUTURE_STEPS, EGO_FUTURE_STEPS, PATH_POINTS, PATH_SPACING_M, POLYGON_LAYERS,
-                                SPEED_STEPS, Agents, Cameras, Command, EgoFuture, EgoState, Frame, MapData)
+from united.data.schema import (
+    AGENT_FUTURE_STEPS,
+    EGO_FUTURE_STEPS,
+    PATH_POINTS,
+    PATH_SPACING_M,
+    POLYGON_LAYERS,
+    SPEED_STEPS,
+    Agents,
+    Cameras,
+    Command,
+    EgoFuture,
+    EgoState,
+    Frame,
+    MapData,
+)
 from united.data.synthetic import polyline as pl
 from united.data.synthetic.roads import RoadNetwork
 from united.data.synthetic.world import Snapshot, World
@@ -74,8 +87,10 @@ def _clip_polygons(polys: list[np.ndarray], r: Range) -> list[list[np.ndarray]]:
         return []
     closed = [np.concatenate([p, p[:1]]) for p in polys]
     geoms = shapely.buffer(shapely.polygons(_ragged_geoms(closed, shapely.linearrings)), 0)
-    return [[q[:-1] for q in parts] for parts in
-            _parts(geoms, len(polys), r, lambda g: (shapely.get_type_id(g) == 3) & (shapely.area(g) > 1e-3))]
+    return [
+        [q[:-1] for q in parts]
+        for parts in _parts(geoms, len(polys), r, lambda g: (shapely.get_type_id(g) == 3) & (shapely.area(g) > 1e-3))
+    ]
 
 
 class SceneGroundTruth:
@@ -87,25 +102,41 @@ class SceneGroundTruth:
         self.route_points, self.route_s = world.route_points, world.route_s
         self.route_blocks = list(dict.fromkeys(self.net.lanes[i].roadblock for i in self.net.route))
         half = self.net.lanes_per_direction * self.net.lane_width
-        self.lane_polys = {i: pl.strip_polygon(lane.points, lane.width / 2, lane.width / 2)
-                           for i, lane in self.net.lanes.items()}
-        self.static_polys = {"drivable_area": [pl.strip_polygon(r.reference, half, half) for r in self.net.roads]
-                             + [j.polygon for j in self.net.intersections],
-                             "intersection": [j.polygon for j in self.net.intersections],
-                             "crosswalk": [c.polygon for c in self.net.crosswalks]}
-        self.bounds = {"lines": [_bounds(l) for l, _ in self.net.lines],
-                       "lanes": [_bounds(lane.points) for lane in self.net.lanes.values()],
-                       **{k: [_bounds(p) for p in v] for k, v in self.static_polys.items()}}
+        self.lane_polys = {
+            i: pl.strip_polygon(lane.points, lane.width / 2, lane.width / 2) for i, lane in self.net.lanes.items()
+        }
+        self.static_polys = {
+            "drivable_area": [pl.strip_polygon(r.reference, half, half) for r in self.net.roads]
+            + [j.polygon for j in self.net.intersections],
+            "intersection": [j.polygon for j in self.net.intersections],
+            "crosswalk": [c.polygon for c in self.net.crosswalks],
+        }
+        self.bounds = {
+            "lines": [_bounds(l) for l, _ in self.net.lines],
+            "lanes": [_bounds(lane.points) for lane in self.net.lanes.values()],
+            **{k: [_bounds(p) for p in v] for k, v in self.static_polys.items()},
+        }
 
     def frame(self, i: int, cameras: Cameras) -> Frame:
         snap = self.snaps[i]
         ego2global = pose_matrix(*snap.ego_pose)
         to_ego = pl.inverse_pose_matrix(snap.ego_pose)
-        return Frame(token=f"{self.scene}_{i:03d}", scene=self.scene, index=i, timestamp=float(snap.time),
-                     cameras=cameras,
-                     ego=EgoState(ego2global, snap.ego_velocity.astype(np.float32),
-                                  snap.ego_acceleration.astype(np.float32), self._command(snap, to_ego)),
-                     agents=self._agents(i, to_ego), map=self._map(snap, to_ego), ego_future=self._ego_future(i, to_ego))
+        return Frame(
+            token=f"{self.scene}_{i:03d}",
+            scene=self.scene,
+            index=i,
+            timestamp=float(snap.time),
+            cameras=cameras,
+            ego=EgoState(
+                ego2global,
+                snap.ego_velocity.astype(np.float32),
+                snap.ego_acceleration.astype(np.float32),
+                self._command(snap, to_ego),
+            ),
+            agents=self._agents(i, to_ego),
+            map=self._map(snap, to_ego),
+            ego_future=self._ego_future(i, to_ego),
+        )
 
     # ---------------------------------------------------------------- agents
     def _agents(self, i: int, to_ego: np.ndarray) -> Agents:
@@ -125,8 +156,14 @@ class SceneGroundTruth:
                 a_idx, l_idx = map(np.array, zip(*rows))
                 future[a_idx, k] = transform_points(later.boxes[l_idx, :2], to_ego)
                 valid[a_idx, k] = True
-        return Agents(boxes[keep].astype(np.float32), rotate_vectors(snap.velocities[keep], to_ego).astype(np.float32),
-                      snap.labels[keep], ids, future.astype(np.float32), valid)
+        return Agents(
+            boxes[keep].astype(np.float32),
+            rotate_vectors(snap.velocities[keep], to_ego).astype(np.float32),
+            snap.labels[keep],
+            ids,
+            future.astype(np.float32),
+            valid,
+        )
 
     # ---------------------------------------------------------------- ego
     def _ego_future(self, i: int, to_ego: np.ndarray) -> EgoFuture:
@@ -135,15 +172,26 @@ class SceneGroundTruth:
         for k in range(EGO_FUTURE_STEPS):
             if i + k + 1 < len(self.snaps):
                 x, y, yaw = self.snaps[i + k + 1].ego_pose
-                poses[k] = [*transform_points(np.array([[x, y]]), to_ego)[0], wrap_angle(yaw - self.snaps[i].ego_pose[2])]
+                poses[k] = [
+                    *transform_points(np.array([[x, y]]), to_ego)[0],
+                    wrap_angle(yaw - self.snaps[i].ego_pose[2]),
+                ]
                 valid[k] = True
-        speeds = [np.linalg.norm(self.snaps[i + k + 1].ego_velocity) if i + k + 1 < len(self.snaps) else 0.0
-                  for k in range(SPEED_STEPS)]
+        speeds = [
+            np.linalg.norm(self.snaps[i + k + 1].ego_velocity) if i + k + 1 < len(self.snaps) else 0.0
+            for k in range(SPEED_STEPS)
+        ]
         # The expert drives exactly on the route centreline, so the driven path is the route ahead.
         s = self.snaps[i].ego_route_s + PATH_SPACING_M * np.arange(1, PATH_POINTS + 1)
         path = transform_points(pl.pose_at(self.route_points, self.route_s, s)[:, :2], to_ego)
-        return EgoFuture(poses.astype(np.float32), valid, path.astype(np.float32), s <= self.route_s[-1],
-                         np.asarray(speeds, np.float32), np.arange(SPEED_STEPS) + i + 1 < len(self.snaps))
+        return EgoFuture(
+            poses.astype(np.float32),
+            valid,
+            path.astype(np.float32),
+            s <= self.route_s[-1],
+            np.asarray(speeds, np.float32),
+            np.arange(SPEED_STEPS) + i + 1 < len(self.snaps),
+        )
 
     def _command(self, snap: Snapshot, to_ego: np.ndarray) -> Command:
         s = snap.ego_route_s + self.ranges.command_lookahead
@@ -172,8 +220,9 @@ class SceneGroundTruth:
         polygons = {layer: [] for layer in POLYGON_LAYERS}
         for layer, polys in self.static_polys.items():
             polys = _nearby(polys, self.bounds[layer], ego_xy, r_plan)
-            polygons[layer] = [p for parts in _clip_polygons([transform_points(q, to_ego) for q in polys], r_plan)
-                               for p in parts]
+            polygons[layer] = [
+                p for parts in _clip_polygons([transform_points(q, to_ego) for q in polys], r_plan) for p in parts
+            ]
         red = set(snap.red_lanes.tolist())
         clipped = _clip_polygons([transform_points(self.lane_polys[lane.id], to_ego) for lane in lanes], r_plan)
         polygon_ids = {layer: [] for layer in ("lane", "lane_connector", "red_light")}  # lane id = centerline id
@@ -183,12 +232,20 @@ class SceneGroundTruth:
                 polygon_ids[layer] += [lane.id] * len(parts)
         # as the NAVSIM loader: the route's roadblocks in order, on route = every lane of one of them
         on_route = [lane.id for lane in kept if lane.roadblock in self.route_blocks]
-        return MapData(lines, np.asarray(labels, np.int64), centerlines, np.asarray(ids, np.int64), successors,
-                       polygons, self._route(snap, to_ego), np.asarray(sorted(on_route), np.int64),
-                       centerline_roadblock_ids=np.asarray([lane.roadblock for lane in kept], np.int64),
-                       centerline_speed_limits=np.asarray([lane.speed_limit for lane in kept], np.float32),
-                       route_roadblock_ids=np.asarray(self.route_blocks, np.int64),
-                       polygon_ids={k: np.asarray(v, np.int64) for k, v in polygon_ids.items()})
+        return MapData(
+            lines,
+            np.asarray(labels, np.int64),
+            centerlines,
+            np.asarray(ids, np.int64),
+            successors,
+            polygons,
+            self._route(snap, to_ego),
+            np.asarray(sorted(on_route), np.int64),
+            centerline_roadblock_ids=np.asarray([lane.roadblock for lane in kept], np.int64),
+            centerline_speed_limits=np.asarray([lane.speed_limit for lane in kept], np.float32),
+            route_roadblock_ids=np.asarray(self.route_blocks, np.int64),
+            polygon_ids={k: np.asarray(v, np.int64) for k, v in polygon_ids.items()},
+        )
 
     def _route(self, snap: Snapshot, to_ego: np.ndarray) -> np.ndarray:
         reach = max(abs(v) for v in self.ranges.planning)

@@ -62,7 +62,7 @@ def bezier(p0: np.ndarray, yaw0: float, p1: np.ndarray, yaw1: float, n: int = 16
     c0 = p0 + k * np.array([np.cos(yaw0), np.sin(yaw0)])
     c1 = p1 - k * np.array([np.cos(yaw1), np.sin(yaw1)])
     t = np.linspace(0.0, 1.0, n)[:, None]
-    return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * c0 + 3 * (1 - t) * t ** 2 * c1 + t ** 3 * p1
+    return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * c0 + 3 * (1 - t) * t**2 * c1 + t**3 * p1
 
 
 def curvature(points: np.ndarray) -> np.ndarray:

@@ -14,8 +14,21 @@ from united.data.synthetic.roads import GREEN, YELLOW, RoadNetwork
 from united.data.synthetic.world import Snapshot
 
 # RGB class colours (index = AGENT_CLASSES).
-CLASS_COLOURS = np.array([(40, 90, 210), (235, 140, 30), (210, 200, 40), (150, 90, 40), (200, 170, 0),
-                          (230, 110, 190), (120, 40, 160), (50, 200, 70), (255, 80, 0), (235, 235, 235)], np.float32)
+CLASS_COLOURS = np.array(
+    [
+        (40, 90, 210),
+        (235, 140, 30),
+        (210, 200, 40),
+        (150, 90, 40),
+        (200, 170, 0),
+        (230, 110, 190),
+        (120, 40, 160),
+        (50, 200, 70),
+        (255, 80, 0),
+        (235, 235, 235),
+    ],
+    np.float32,
+)
 SIGNAL_COLOURS = {GREEN: (40, 255, 60), YELLOW: (255, 220, 0)}
 RED_SIGNAL = (255, 30, 30)
 SKY_TOP, SKY_HORIZON = np.array([90, 140, 215]), np.array([190, 210, 235])
@@ -66,7 +79,9 @@ def _band_quads(line: np.ndarray, width: float, dash: tuple[float, float] | None
     pose = pl.pose_at(line, pl.cumulative_length(line), s)  # (N, 2, 3)
     normal = np.stack([-np.sin(pose[..., 2]), np.cos(pose[..., 2])], -1) * width / 2
     xy = pose[..., :2]
-    return np.stack([xy[:, 0] + normal[:, 0], xy[:, 1] + normal[:, 1], xy[:, 1] - normal[:, 1], xy[:, 0] - normal[:, 0]], 1)
+    return np.stack(
+        [xy[:, 0] + normal[:, 0], xy[:, 1] + normal[:, 1], xy[:, 1] - normal[:, 1], xy[:, 0] - normal[:, 0]], 1
+    )
 
 
 def _road_quads(ref: np.ndarray, half: float) -> np.ndarray:
@@ -80,9 +95,18 @@ def _zebra(polygon: np.ndarray, bar: float = 0.5) -> np.ndarray:
     n = int(np.linalg.norm(across) * 2 / (2 * bar))
     quads = []
     for k in range(n):
-        v0, v1 = -1 + 2 * k * 2 * bar / (2 * np.linalg.norm(across)), -1 + (2 * k + 1) * 2 * bar / (2 * np.linalg.norm(across))
-        quads.append([centre + along + v0 * across, centre - along + v0 * across,
-                      centre - along + v1 * across, centre + along + v1 * across])
+        v0, v1 = (
+            -1 + 2 * k * 2 * bar / (2 * np.linalg.norm(across)),
+            -1 + (2 * k + 1) * 2 * bar / (2 * np.linalg.norm(across)),
+        )
+        quads.append(
+            [
+                centre + along + v0 * across,
+                centre - along + v0 * across,
+                centre - along + v1 * across,
+                centre + along + v1 * across,
+            ]
+        )
     return np.asarray(quads).reshape(-1, 4, 2)
 
 
@@ -105,8 +129,9 @@ def ground_layers(net: RoadNetwork) -> list[tuple[tuple[int, int, int], np.ndarr
 class SceneRenderer:
     """Renders every camera of a rig for snapshots of one scene."""
 
-    def __init__(self, net: RoadNetwork, cameras: Cameras, config: RenderConfig = RenderConfig(),
-                 seed: int = 0) -> None:
+    def __init__(
+        self, net: RoadNetwork, cameras: Cameras, config: RenderConfig = RenderConfig(), seed: int = 0
+    ) -> None:
         self.net, self.cameras, self.config = net, cameras, config
         self.layers = [(c, np.concatenate([q, np.zeros(q.shape[:2] + (1,))], -1)) for c, q in ground_layers(net)]
         self.rng = np.random.default_rng(seed)
@@ -122,8 +147,9 @@ class SceneRenderer:
         """(V, H, W, 3) uint8 RGB images of the snapshot."""
         world2ego = pl.inverse_pose_matrix(snap.ego_pose)
         boxes, colours = self._boxes(snap)
-        images = np.stack([self._render_view(v, self.ego2cam[v] @ world2ego, boxes, colours)
-                           for v in range(self.cameras.num_views)])
+        images = np.stack(
+            [self._render_view(v, self.ego2cam[v] @ world2ego, boxes, colours) for v in range(self.cameras.num_views)]
+        )
         return self._effects(images)
 
     def _boxes(self, snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
@@ -145,7 +171,10 @@ class SceneRenderer:
         whole = (cam[..., 2] >= self.config.near).all(1)
         pts, keep = clip_near_batch(cam[~whole], self.config.near)
         uv = np.round(self._project(view, np.where(keep[..., None], pts, 1.0))).astype(np.int32)
-        return [*np.round(self._project(view, cam[whole])).astype(np.int32), *(p[k] for p, k in zip(uv, keep) if k.sum() >= 3)]
+        return [
+            *np.round(self._project(view, cam[whole])).astype(np.int32),
+            *(p[k] for p, k in zip(uv, keep) if k.sum() >= 3),
+        ]
 
     def _render_view(self, view: int, world2cam: np.ndarray, boxes: np.ndarray, colours: np.ndarray) -> np.ndarray:
         img = self.background.copy()
@@ -158,8 +187,9 @@ class SceneRenderer:
         self._draw_boxes(img, view, world2cam, boxes, colours)
         return img
 
-    def _draw_boxes(self, img: np.ndarray, view: int, world2cam: np.ndarray, boxes: np.ndarray,
-                    colours: np.ndarray) -> None:
+    def _draw_boxes(
+        self, img: np.ndarray, view: int, world2cam: np.ndarray, boxes: np.ndarray, colours: np.ndarray
+    ) -> None:
         """Painter's algorithm: boxes far to near; per box only the faces turned to the camera."""
         corners = box_corners(boxes)  # (N, 8, 3) world
         cam = corners @ world2cam[:3, :3].T + world2cam[:3, 3]
@@ -180,8 +210,13 @@ class SceneRenderer:
         h, w = img.shape[:2]
         for poly, k, colour in zip(uv, ok, tint.tolist()):
             poly = poly[k]
-            if len(poly) < 3 or (poly[:, 0] < 0).all() or (poly[:, 0] >= w).all() or (poly[:, 1] >= h).all() \
-                    or (poly[:, 1] < 0).all():
+            if (
+                len(poly) < 3
+                or (poly[:, 0] < 0).all()
+                or (poly[:, 0] >= w).all()
+                or (poly[:, 1] >= h).all()
+                or (poly[:, 1] < 0).all()
+            ):
                 continue
             cv2.fillPoly(img, [poly], colour)
             cv2.polylines(img, [poly], True, [c * 0.6 for c in colour], 1)
@@ -197,5 +232,5 @@ class SceneRenderer:
             for view in range(v):
                 ph, pw = int(self.rng.uniform(0.1, 0.3) * h), int(self.rng.uniform(0.1, 0.3) * w)
                 y0, x0 = int(self.rng.integers(0, h - ph + 1)), int(self.rng.integers(0, w - pw + 1))
-                out[view, y0:y0 + ph, x0:x0 + pw] = 128.0
+                out[view, y0 : y0 + ph, x0 : x0 + pw] = 128.0
         return np.clip(out, 0, 255).astype(np.uint8)

@@ -17,11 +17,14 @@ class CameraSpec:
     position: tuple[float, float, float]  # ego frame (rear axle origin), metres
 
 
-def _ring(names_yaws: list[tuple[str, float, float]], centre: float = 1.6, radius: float = 0.6,
-          height: float = 1.8) -> tuple[CameraSpec, ...]:
+def _ring(
+    names_yaws: list[tuple[str, float, float]], centre: float = 1.6, radius: float = 0.6, height: float = 1.8
+) -> tuple[CameraSpec, ...]:
     """Roof-mounted cameras on a small circle above the cabin, looking outwards (level, no roll)."""
-    return tuple(CameraSpec(n, yaw, fov, (centre + radius * np.cos(np.radians(yaw)),
-                                          radius * np.sin(np.radians(yaw)), height)) for n, yaw, fov in names_yaws)
+    return tuple(
+        CameraSpec(n, yaw, fov, (centre + radius * np.cos(np.radians(yaw)), radius * np.sin(np.radians(yaw)), height))
+        for n, yaw, fov in names_yaws
+    )
 
 
 RIGS: dict[str, tuple[CameraSpec, ...]] = {}
@@ -32,12 +35,35 @@ def register_rig(name: str, cameras: tuple[CameraSpec, ...]) -> None:
 
 
 # NAVSIM / nuPlan order CAM_F0, L0..L2, R0..R2, B0; headings chosen to tile 360 deg (paper silent).
-register_rig("navsim8", _ring([("CAM_F0", 0, 70), ("CAM_L0", 50, 70), ("CAM_L1", 100, 70), ("CAM_L2", 145, 70),
-                               ("CAM_R0", -50, 70), ("CAM_R1", -100, 70), ("CAM_R2", -145, 70),
-                               ("CAM_B0", 180, 70)]))
+register_rig(
+    "navsim8",
+    _ring(
+        [
+            ("CAM_F0", 0, 70),
+            ("CAM_L0", 50, 70),
+            ("CAM_L1", 100, 70),
+            ("CAM_L2", 145, 70),
+            ("CAM_R0", -50, 70),
+            ("CAM_R1", -100, 70),
+            ("CAM_R2", -145, 70),
+            ("CAM_B0", 180, 70),
+        ]
+    ),
+)
 # nuScenes order and headings; the back camera is wider, as on the real car.
-register_rig("nuscenes6", _ring([("CAM_FRONT", 0, 70), ("CAM_FRONT_LEFT", 55, 70), ("CAM_FRONT_RIGHT", -55, 70),
-                                 ("CAM_BACK_LEFT", 110, 70), ("CAM_BACK_RIGHT", -110, 70), ("CAM_BACK", 180, 110)]))
+register_rig(
+    "nuscenes6",
+    _ring(
+        [
+            ("CAM_FRONT", 0, 70),
+            ("CAM_FRONT_LEFT", 55, 70),
+            ("CAM_FRONT_RIGHT", -55, 70),
+            ("CAM_BACK_LEFT", 110, 70),
+            ("CAM_BACK_RIGHT", -110, 70),
+            ("CAM_BACK", 180, 110),
+        ]
+    ),
+)
 
 
 def rig_cameras(rig: str, image_size: tuple[int, int]) -> Cameras:

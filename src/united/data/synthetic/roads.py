@@ -198,8 +198,13 @@ class _Builder:
         ends = {a: centre + h * _unit(yaw + a * np.pi / 2) for a in arms}
         stubs = {a: pl.straight(ends[a], yaw + a * np.pi / 2, self.cfg.stub_length) for a in exits if a != exit_arm}
         square = Polygon(centre + h * np.sqrt(2) * np.stack([_unit(yaw + np.pi / 4 + k * np.pi / 2) for k in range(4)]))
-        shape = unary_union([square, *[self._footprint(s) for s in stubs.values()],
-                             self._footprint(pl.straight(ends[exit_arm], yaw + exit_arm * np.pi / 2, 30.0))])
+        shape = unary_union(
+            [
+                square,
+                *[self._footprint(s) for s in stubs.values()],
+                self._footprint(pl.straight(ends[exit_arm], yaw + exit_arm * np.pi / 2, 30.0)),
+            ]
+        )
         if not self._free(shape):
             return None
         j = len(self.intersections)
@@ -217,8 +222,15 @@ class _Builder:
             lights[a] = np.array([*head, np.arctan2(u[1], u[0])])
         inbound = list(self.rng.permutation(arms))
         period = self.cfg.green_s + self.cfg.yellow_s + self.cfg.all_red_s
-        self.intersections.append(Intersection(centre, np.asarray(square.exterior.coords)[:4], [int(a) for a in inbound],
-                                               float(self.rng.uniform(0, period * len(arms))), lights))
+        self.intersections.append(
+            Intersection(
+                centre,
+                np.asarray(square.exterior.coords)[:4],
+                [int(a) for a in inbound],
+                float(self.rng.uniform(0, period * len(arms))),
+                lights,
+            )
+        )
         self.route_movements.append((j, 2, exit_arm))
         return ends[exit_arm], yaw + exit_arm * np.pi / 2
 
@@ -253,7 +265,9 @@ class _Builder:
 
     def _add_crosswalk(self, centre: np.ndarray, road_yaw: float) -> None:
         along, across = _unit(road_yaw), _unit(road_yaw + np.pi / 2)
-        corners = [centre + sa * 1.5 * along + sc * self.half * across for sa, sc in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+        corners = [
+            centre + sa * 1.5 * along + sc * self.half * across for sa, sc in ((1, 1), (-1, 1), (-1, -1), (1, -1))
+        ]
         walk = np.stack([centre - (self.half + 1.5) * across, centre + (self.half + 1.5) * across])
         self.crosswalks.append(Crosswalk(np.stack(corners), walk))
 
@@ -283,8 +297,14 @@ class _Builder:
                         p, q = self.lanes[src].points, self.lanes[dst].points
                         yaw0, yaw1 = pl.headings(p)[-1], pl.headings(q)[0]
                         speed = min(self.lanes[src].speed_limit, self.lanes[dst].speed_limit)
-                        cid = self._new_lane(pl.bezier(p[-1], yaw0, q[0], yaw1), speed, block, connector=True,
-                                             light=(j, a), successors=[dst])
+                        cid = self._new_lane(
+                            pl.bezier(p[-1], yaw0, q[0], yaw1),
+                            speed,
+                            block,
+                            connector=True,
+                            light=(j, a),
+                            successors=[dst],
+                        )
                         self.lanes[src].successors.append(cid)
                         connectors[(j, a, b, i)] = cid
         return connectors
@@ -296,8 +316,19 @@ class _Builder:
         for k, (j, a, b) in enumerate(self.route_movements):
             route += [connectors[(j, a, b, lane_index)], self.roads[self.corridor_roads[k + 1]].forward[lane_index]]
         lines, paint, drivable = self._markings()
-        return RoadNetwork(self.lanes, self.roads, self.intersections, self.crosswalks, lines, paint, drivable,
-                           route, self.n, self.w, self.cfg)
+        return RoadNetwork(
+            self.lanes,
+            self.roads,
+            self.intersections,
+            self.crosswalks,
+            lines,
+            paint,
+            drivable,
+            route,
+            self.n,
+            self.w,
+            self.cfg,
+        )
 
     # ---------------------------------------------------------------- markings
     def _markings(self) -> tuple[list, list, list]:

@@ -20,8 +20,17 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from united.data.schema import (POLYGON_LAYERS, Agents, Cameras, Command, EgoFuture, EgoState, Frame, MapData,
-                                SchemaError)
+from united.data.schema import (
+    POLYGON_LAYERS,
+    Agents,
+    Cameras,
+    Command,
+    EgoFuture,
+    EgoState,
+    Frame,
+    MapData,
+    SchemaError,
+)
 from united.data.synthetic.groundtruth import Ranges, SceneGroundTruth
 from united.data.synthetic.render import RenderConfig, SceneRenderer
 from united.data.synthetic.rigs import RIGS, rig_cameras
@@ -76,16 +85,30 @@ def _unragged(data, prefix: str) -> list[np.ndarray]:
 def frame_arrays(f: Frame) -> dict[str, np.ndarray]:
     """Everything of a Frame except the cameras (shared per scene) and the strings (in scene.json)."""
     succ = [(k, s) for k, v in f.map.successors.items() for s in v]
-    out = {"timestamp": np.float64(f.timestamp), "command": np.int64(f.ego.command),
-           "ego2global": f.ego.ego2global, "velocity": f.ego.velocity, "acceleration": f.ego.acceleration,
-           "boxes": f.agents.boxes, "velocities": f.agents.velocities, "labels": f.agents.labels,
-           "track_ids": f.agents.track_ids, "future": f.agents.future, "future_valid": f.agents.future_valid,
-           "line_labels": f.map.line_labels, "centerline_ids": f.map.centerline_ids,
-           "successors": np.array(succ, np.int64).reshape(-1, 2), "route": f.map.route,
-           "route_lane_ids": f.map.route_lane_ids, "centerline_roadblock_ids": f.map.centerline_roadblock_ids,
-           "centerline_speed_limits": f.map.centerline_speed_limits, "route_roadblock_ids": f.map.route_roadblock_ids,
-           **{f"ego_{k}": v for k, v in vars(f.ego_future).items()},
-           **_ragged("lines", f.map.lines, 2), **_ragged("centerlines", f.map.centerlines, 2)}
+    out = {
+        "timestamp": np.float64(f.timestamp),
+        "command": np.int64(f.ego.command),
+        "ego2global": f.ego.ego2global,
+        "velocity": f.ego.velocity,
+        "acceleration": f.ego.acceleration,
+        "boxes": f.agents.boxes,
+        "velocities": f.agents.velocities,
+        "labels": f.agents.labels,
+        "track_ids": f.agents.track_ids,
+        "future": f.agents.future,
+        "future_valid": f.agents.future_valid,
+        "line_labels": f.map.line_labels,
+        "centerline_ids": f.map.centerline_ids,
+        "successors": np.array(succ, np.int64).reshape(-1, 2),
+        "route": f.map.route,
+        "route_lane_ids": f.map.route_lane_ids,
+        "centerline_roadblock_ids": f.map.centerline_roadblock_ids,
+        "centerline_speed_limits": f.map.centerline_speed_limits,
+        "route_roadblock_ids": f.map.route_roadblock_ids,
+        **{f"ego_{k}": v for k, v in vars(f.ego_future).items()},
+        **_ragged("lines", f.map.lines, 2),
+        **_ragged("centerlines", f.map.centerlines, 2),
+    }
     for layer in POLYGON_LAYERS:
         out.update(_ragged(f"poly_{layer}", f.map.polygons.get(layer, []), 2))
     out.update({f"poly_{layer}_ids": ids for layer, ids in f.map.polygon_ids.items()})
@@ -118,8 +141,13 @@ def write_scene(root: Path, index: int, settings: DatasetSettings) -> str:
             cv2.imwrite(str(scene_dir / file), img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
         images.append(files)
     _write_npz(scene_dir / "scene.npz", arrays)
-    meta = {"scene": name, "frames": len(snaps), "cameras": list(cameras.names), "images": images,
-            "image_size": list(settings.image_size)}
+    meta = {
+        "scene": name,
+        "frames": len(snaps),
+        "cameras": list(cameras.names),
+        "images": images,
+        "image_size": list(settings.image_size),
+    }
     (scene_dir / "scene.json").write_text(json.dumps(meta, sort_keys=True))
     return name
 
@@ -134,7 +162,7 @@ def make_splits(n: int, seed: int) -> dict[str, list[str]]:
     n_val = max(1, round(0.1 * n)) if n >= 2 else 0
     n_test = max(1, round(0.1 * n)) if n >= 3 else 0
     names = [scene_name(int(i)) for i in order]
-    splits = {"val": names[:n_val], "test": names[n_val:n_val + n_test], "train": names[n_val + n_test:]}
+    splits = {"val": names[:n_val], "test": names[n_val : n_val + n_test], "train": names[n_val + n_test :]}
     return {k: sorted(v) for k, v in splits.items()}
 
 
@@ -147,8 +175,9 @@ def _dataset_dir(root: Path) -> Path:
     """``root`` as a dataset directory: a NotADirectoryError naming it when it (or a parent) is a file."""
     for path in (root, *root.parents):
         if path.exists() and not path.is_dir():
-            raise NotADirectoryError(f"synthetic dataset directory {root} (--out / data.source.root): {path} is a "
-                                     "file, not a directory")
+            raise NotADirectoryError(
+                f"synthetic dataset directory {root} (--out / data.source.root): {path} is a file, not a directory"
+            )
     return root
 
 
@@ -159,23 +188,29 @@ def _holds_same_world(root: Path, settings: DatasetSettings, overwrite: bool) ->
         return False
     others = sorted(p.name for p in root.iterdir() if p.name not in WORLD_ENTRIES)
     if others:
-        raise FileExistsError(f"{root} holds files that are not a synthetic world ({', '.join(others[:5])}); "
-                              "refusing to write there: choose a new or empty directory")
+        raise FileExistsError(
+            f"{root} holds files that are not a synthetic world ({', '.join(others[:5])}); "
+            "refusing to write there: choose a new or empty directory"
+        )
     if overwrite:
         return False
     meta = root / "meta.json"
     if not meta.is_file():
-        raise FileExistsError(f"{root} holds an incomplete synthetic world (no meta.json); delete it or pass "
-                              "--overwrite to regenerate it")
+        raise FileExistsError(
+            f"{root} holds an incomplete synthetic world (no meta.json); delete it or pass --overwrite to regenerate it"
+        )
     diff = settings_diff(_read_json(meta), settings)
     if diff:
-        raise FileExistsError(f"synthetic world at {root} was made with other settings (found, requested): {diff}; "
-                              "delete it, choose another directory, or pass --overwrite to replace it")
+        raise FileExistsError(
+            f"synthetic world at {root} was made with other settings (found, requested): {diff}; "
+            "delete it, choose another directory, or pass --overwrite to replace it"
+        )
     return True
 
 
-def generate_dataset(root: str | os.PathLike, settings: DatasetSettings, workers: int = 1,
-                     overwrite: bool = False) -> Path:
+def generate_dataset(
+    root: str | os.PathLike, settings: DatasetSettings, workers: int = 1, overwrite: bool = False
+) -> Path:
     """Write a whole dataset at ``root`` (absent or empty). A world of the same settings already there is kept as
     it is (generation is deterministic: it would write the same bytes); a different one is refused unless
     ``overwrite``. The world is written into a temporary directory beside ``root`` and renamed into place when
@@ -218,8 +253,15 @@ def _write_world(root: Path, settings: DatasetSettings, workers: int, label: Pat
     (root / "meta.json").write_text(json.dumps(settings.to_json(), sort_keys=True, indent=1))
 
 
-def ensure_synthetic(root: str | os.PathLike, scenes: int = 48, seed: int = 0, rig: str = "nuscenes6",
-                     frames: int = 20, image_size: tuple[int, int] = (96, 192), workers: int = 1) -> Path:
+def ensure_synthetic(
+    root: str | os.PathLike,
+    scenes: int = 48,
+    seed: int = 0,
+    rig: str = "nuscenes6",
+    frames: int = 20,
+    image_size: tuple[int, int] = (96, 192),
+    workers: int = 1,
+) -> Path:
     """Generate the dataset at ``root`` unless it is there (``generate_dataset``: kept when its settings are these,
     refused when they differ), as the data module's ``prepare_data`` does on first use."""
     return generate_dataset(root, DatasetSettings(scenes, seed, rig, frames, tuple(image_size)), workers)
@@ -231,8 +273,9 @@ def _read_json(path: Path) -> dict:
     try:
         value = json.loads(path.read_bytes())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise SchemaError(f"{path}: not valid JSON ({err}); the file is truncated or corrupt, regenerate the "
-                          "dataset") from err
+        raise SchemaError(
+            f"{path}: not valid JSON ({err}); the file is truncated or corrupt, regenerate the dataset"
+        ) from err
     if not isinstance(value, dict):
         raise SchemaError(f"{path}: expected a JSON object, found {type(value).__name__}")
     return value
@@ -249,8 +292,9 @@ def _field(doc: dict, key: str, path: Path, kind: type):
 
 def _string_list(value, field: str, path: Path, length: int | None = None) -> list[str]:
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value) or length not in (None, len(value)):
-        raise SchemaError(f"{path}: field '{field}' must be a list of {length or 'any number of'} strings, "
-                          f"got {str(value)[:80]}")
+        raise SchemaError(
+            f"{path}: field '{field}' must be a list of {length or 'any number of'} strings, got {str(value)[:80]}"
+        )
     return value
 
 
@@ -274,8 +318,9 @@ class _Arrays(dict):
         self.path, self.prefix = path, prefix
 
     def __missing__(self, key: str):
-        raise SchemaError(f"{self.path}: missing array '{self.prefix}{key}'; the file is incomplete, regenerate the "
-                          "dataset")
+        raise SchemaError(
+            f"{self.path}: missing array '{self.prefix}{key}'; the file is incomplete, regenerate the dataset"
+        )
 
 
 class SyntheticSource:
@@ -287,8 +332,10 @@ class SyntheticSource:
         self.root = _dataset_dir(Path(root))
         meta_path = self.root / "meta.json"
         if not meta_path.exists():
-            raise FileNotFoundError(f"no synthetic dataset at {self.root} (missing {meta_path}); create it with: "
-                                    + CREATE_HINT.format(root=self.root))
+            raise FileNotFoundError(
+                f"no synthetic dataset at {self.root} (missing {meta_path}); create it with: "
+                + CREATE_HINT.format(root=self.root)
+            )
         self.meta = _read_json(meta_path)
         self.rig = rig or _field(self.meta, "rig", meta_path, str)
         if self.rig not in RIGS:
@@ -317,14 +364,17 @@ class SyntheticSource:
         meta = _read_scene_meta(d / "scene.json")
         expected = [c.name for c in RIGS[self.rig]]
         if meta["cameras"] != expected:
-            raise SchemaError(f"{d / 'scene.json'}: scene has {len(meta['cameras'])} cameras {meta['cameras']}, "
-                              f"rig '{self.rig}' expects {len(expected)} {expected}")
+            raise SchemaError(
+                f"{d / 'scene.json'}: scene has {len(meta['cameras'])} cameras {meta['cameras']}, "
+                f"rig '{self.rig}' expects {len(expected)} {expected}"
+            )
         good = []
         for i, files in enumerate(meta["images"]):
             bad = [d / f for f in files if self._bad(d / f)]
             if bad and not self.skip_bad_frames:
-                raise FileNotFoundError(f"synthetic image {bad[0]} is missing or empty "
-                                        "(pass skip_bad_frames=True to skip such frames)")
+                raise FileNotFoundError(
+                    f"synthetic image {bad[0]} is missing or empty (pass skip_bad_frames=True to skip such frames)"
+                )
             if bad:
                 self.skipped += 1
                 log.warning("skipping frame %d of %s: bad image %s", i, scene, bad[0])
@@ -355,8 +405,9 @@ class SyntheticSource:
         intr, cam2ego = shared["intrinsics"], shared["cam2ego"]
         files = [d / f for f in meta["images"][stored]]
         images = np.stack([self._read_image(p, tuple(meta["image_size"])) for p in files]) if with_images else None
-        cameras = Cameras(tuple(meta["cameras"]), intr, cam2ego, tuple(meta["image_size"]), images,
-                          tuple(str(p) for p in files))
+        cameras = Cameras(
+            tuple(meta["cameras"]), intr, cam2ego, tuple(meta["image_size"]), images, tuple(str(p) for p in files)
+        )
         return _frame_from_arrays(data, scene, stored, cameras).validate(source=str(d / "scene.npz"))
 
     @staticmethod
@@ -376,13 +427,29 @@ def _frame_from_arrays(data: dict, scene: str, index: int, cameras: Cameras) -> 
     polygons = {layer: _unragged(data, f"poly_{layer}") for layer in POLYGON_LAYERS}
     polygon_ids = {layer: data[f"poly_{layer}_ids"] for layer in POLYGON_LAYERS if f"poly_{layer}_ids" in data}
     ego_future = EgoFuture(**{f.name: data[f"ego_{f.name}"] for f in fields(EgoFuture)})
-    return Frame(token=f"{scene}_{index:03d}", scene=scene, index=index, timestamp=float(data["timestamp"]),
-                 cameras=cameras, ego=EgoState(data["ego2global"], data["velocity"], data["acceleration"],
-                                               Command(int(data["command"]))),
-                 agents=Agents(data["boxes"], data["velocities"], data["labels"], data["track_ids"], data["future"],
-                               data["future_valid"]),
-                 map=MapData(_unragged(data, "lines"), data["line_labels"], _unragged(data, "centerlines"),
-                             data["centerline_ids"], successors, polygons, data["route"], data["route_lane_ids"],
-                             data["centerline_roadblock_ids"], data["centerline_speed_limits"],
-                             data["route_roadblock_ids"], polygon_ids=polygon_ids),
-                 ego_future=ego_future)
+    return Frame(
+        token=f"{scene}_{index:03d}",
+        scene=scene,
+        index=index,
+        timestamp=float(data["timestamp"]),
+        cameras=cameras,
+        ego=EgoState(data["ego2global"], data["velocity"], data["acceleration"], Command(int(data["command"]))),
+        agents=Agents(
+            data["boxes"], data["velocities"], data["labels"], data["track_ids"], data["future"], data["future_valid"]
+        ),
+        map=MapData(
+            _unragged(data, "lines"),
+            data["line_labels"],
+            _unragged(data, "centerlines"),
+            data["centerline_ids"],
+            successors,
+            polygons,
+            data["route"],
+            data["route_lane_ids"],
+            data["centerline_roadblock_ids"],
+            data["centerline_speed_limits"],
+            data["route_roadblock_ids"],
+            polygon_ids=polygon_ids,
+        ),
+        ego_future=ego_future,
+    )

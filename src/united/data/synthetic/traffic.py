@@ -21,8 +21,14 @@ AXIS_POINTS = 9  # obstacle points along a footprint's long axis (plus its 4 cor
 CORRIDOR_STEP = 2  # grid points per corridor segment (2 m chords: < 5 cm off a 10 m radius arc)
 LABEL = {name: i for i, name in enumerate(AGENT_CLASSES)}
 # (length, width, height) means; spawn jitters them by a few percent.
-SIZES = {"car": (4.6, 1.9, 1.6), "truck": (9.0, 2.5, 3.3), "bicycle": (1.8, 0.6, 1.7),
-         "pedestrian": (0.6, 0.6, 1.75), "traffic_cone": (0.4, 0.4, 0.7), "barrier": (2.0, 0.4, 1.0)}
+SIZES = {
+    "car": (4.6, 1.9, 1.6),
+    "truck": (9.0, 2.5, 3.3),
+    "bicycle": (1.8, 0.6, 1.7),
+    "pedestrian": (0.6, 0.6, 1.75),
+    "traffic_cone": (0.4, 0.4, 0.7),
+    "barrier": (2.0, 0.4, 1.0),
+}
 
 
 @dataclass(frozen=True)
@@ -46,8 +52,9 @@ class IDM:
     a_lat: float = 1.6  # lateral acceleration that sets curve speeds (IDM overshoots them a little: logged <= 2.5)
     lookahead: float = 80.0
 
-    def accel(self, v: np.ndarray, v0: np.ndarray, gap: np.ndarray, dv: np.ndarray, headway: float,
-              min_gap: float) -> np.ndarray:
+    def accel(
+        self, v: np.ndarray, v0: np.ndarray, gap: np.ndarray, dv: np.ndarray, headway: float, min_gap: float
+    ) -> np.ndarray:
         """Vectorised IDM; the free-road term is floored at -b_comfort so a slower target is met gently."""
         floor = -self.b_comfort / self.a_max
         free = np.where(v0 > 0.1, np.maximum(1.0 - (v / np.maximum(v0, 0.1)) ** 4, floor), floor)
@@ -58,7 +65,7 @@ class IDM:
 
 def _need(v: np.ndarray, v_target: np.ndarray | float, distance: np.ndarray) -> np.ndarray:
     """Constant deceleration that slows from ``v`` to ``v_target`` within ``distance`` (0 if not faster)."""
-    return np.where(v > v_target, (v ** 2 - v_target ** 2) / (2 * np.maximum(distance, 0.1)), 0.0)
+    return np.where(v > v_target, (v**2 - v_target**2) / (2 * np.maximum(distance, 0.1)), 0.0)
 
 
 def _moving_average(x: np.ndarray, k: int) -> np.ndarray:
@@ -80,12 +87,15 @@ class Path:
     signal_light: np.ndarray  # (K,) index into RoadNetwork light keys
 
     @classmethod
-    def build(cls, net: RoadNetwork, lanes: list[int], a_lat: float, lights: dict) -> "Path":
+    def build(cls, net: RoadNetwork, lanes: list[int], a_lat: float, lights: dict) -> Path:
         points = pl.concat([net.lanes[i].points for i in lanes])
         s = pl.cumulative_length(points)
         grid = np.arange(0.0, s[-1] + 1e-9, 1.0)
-        xy = _moving_average(pl.pose_at(points, s, grid)[:, :2], SMOOTH) if len(grid) > SMOOTH else \
-            pl.pose_at(points, s, grid)[:, :2]
+        xy = (
+            _moving_average(pl.pose_at(points, s, grid)[:, :2], SMOOTH)
+            if len(grid) > SMOOTH
+            else pl.pose_at(points, s, grid)[:, :2]
+        )
         d = np.gradient(xy, axis=0) if len(xy) > 1 else np.array([[1.0, 0.0]])
         yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
         kappa = np.abs(np.gradient(yaw)) if len(yaw) > 1 else np.zeros(1)
@@ -93,8 +103,15 @@ class Path:
         under = np.clip(np.searchsorted(starts, np.arange(len(xy)), side="right") - 1, 0, len(lanes) - 1)
         v_limit = np.array([net.lanes[i].speed_limit for i in lanes])[under]
         signalled = [k for k, i in enumerate(lanes) if net.lanes[i].light is not None]
-        return cls(list(lanes), xy, yaw, np.sqrt(a_lat / np.maximum(kappa, 1e-4)), v_limit, starts[signalled],
-                   np.array([lights[net.lanes[lanes[k]].light] for k in signalled], np.int64))
+        return cls(
+            list(lanes),
+            xy,
+            yaw,
+            np.sqrt(a_lat / np.maximum(kappa, 1e-4)),
+            v_limit,
+            starts[signalled],
+            np.array([lights[net.lanes[lanes[k]].light] for k in signalled], np.int64),
+        )
 
     @property
     def length(self) -> float:
@@ -122,12 +139,33 @@ class Fleet:
     def __len__(self) -> int:
         return len(self.paths)
 
-    def add(self, lanes: list[int], s: float, v: float, v_des: float, size: np.ndarray, track_id: int, label: int,
-            front: float | None = None, extendable: bool = True, limit_share: float = 1.0) -> None:
+    def add(
+        self,
+        lanes: list[int],
+        s: float,
+        v: float,
+        v_des: float,
+        size: np.ndarray,
+        track_id: int,
+        label: int,
+        front: float | None = None,
+        extendable: bool = True,
+        limit_share: float = 1.0,
+    ) -> None:
         self.paths.append(Path.build(self.net, lanes, self.idm.a_lat, self.lights))
-        row = dict(s=s, v=v, a=0.0, committed=-np.inf, v_des=v_des, limit_share=limit_share,
-                   front=size[0] / 2 if front is None else front, half_width=size[1] / 2, track_ids=track_id,
-                   labels=label, extendable=extendable)
+        row = dict(
+            s=s,
+            v=v,
+            a=0.0,
+            committed=-np.inf,
+            v_des=v_des,
+            limit_share=limit_share,
+            front=size[0] / 2 if front is None else front,
+            half_width=size[1] / 2,
+            track_ids=track_id,
+            labels=label,
+            extendable=extendable,
+        )
         for name, value in row.items():
             setattr(self, name, np.append(getattr(self, name), value).astype(getattr(self, name).dtype))
         self.sizes = np.concatenate([self.sizes, np.asarray(size, np.float64)[None]])
@@ -137,8 +175,20 @@ class Fleet:
         if mask.all():
             return
         self.paths = [p for p, k in zip(self.paths, mask) if k]
-        for name in ("s", "v", "a", "committed", "v_des", "limit_share", "front", "half_width", "track_ids", "labels",
-                     "sizes", "extendable"):
+        for name in (
+            "s",
+            "v",
+            "a",
+            "committed",
+            "v_des",
+            "limit_share",
+            "front",
+            "half_width",
+            "track_ids",
+            "labels",
+            "sizes",
+            "extendable",
+        ):
             setattr(self, name, getattr(self, name)[mask])
         self._packed = self._pose_cache = None
 
@@ -147,8 +197,11 @@ class Fleet:
         need = self.idm.lookahead + 10.0
         for i in np.flatnonzero((self._pack()[3] - self.s < need) & self.extendable):
             lanes = list(self.paths[i].lanes)
-            while self.rng is not None and self.net.lanes[lanes[-1]].successors and \
-                    sum(self.net.lanes[k].length for k in lanes) - self.s[i] < need:
+            while (
+                self.rng is not None
+                and self.net.lanes[lanes[-1]].successors
+                and sum(self.net.lanes[k].length for k in lanes) - self.s[i] < need
+            ):
                 lanes.append(int(self.rng.choice(self.net.lanes[lanes[-1]].successors)))
             if len(lanes) > len(self.paths[i].lanes):
                 self.paths[i] = Path.build(self.net, lanes, self.idm.a_lat, self.lights)
@@ -169,7 +222,7 @@ class Fleet:
                 xy[i, :m], xy[i, m:] = p.xy, p.xy[-1]
                 yaw[i, :m], yaw[i, m:] = p.yaw, p.yaw[-1]
                 v_cap[i, :m] = np.minimum(p.v_curve, self.limit_share[i] * p.v_limit)
-                sig_s[i, :len(p.signal_s)], sig_light[i, :len(p.signal_s)] = p.signal_s, p.signal_light
+                sig_s[i, : len(p.signal_s)], sig_light[i, : len(p.signal_s)] = p.signal_s, p.signal_light
             self._packed = (xy, yaw, v_cap, np.array([p.length for p in self.paths]), sig_s, sig_light)
         return self._packed
 
@@ -226,11 +279,14 @@ class Fleet:
         upcoming = (gap > 0) & (gap < self.idm.lookahead) & (sig_s != self.committed[:, None])
         commit = upcoming & (states == YELLOW) & (need > self.idm.b_commit)
         self.committed = np.where(commit.any(1), np.where(commit, sig_s, -np.inf).max(1), self.committed)
-        stop = upcoming & (sig_s != self.committed[:, None]) & (
-            ((states == YELLOW) & (need <= self.idm.b_commit)) | ((states == RED) & (need <= self.idm.b_max)))
+        stop = (
+            upcoming
+            & (sig_s != self.committed[:, None])
+            & (((states == YELLOW) & (need <= self.idm.b_commit)) | ((states == RED) & (need <= self.idm.b_max)))
+        )
         return np.where(stop, gap, np.inf).min(1)
 
-    def plan_accel(self, obstacles: "Obstacles", t: float) -> np.ndarray:
+    def plan_accel(self, obstacles: Obstacles, t: float) -> np.ndarray:
         """(N,) acceleration: the min of IDM behind the lead obstacle, IDM towards a stop line and kinematic
         braking; then faded near standstill and jerk-limited (except emergencies)."""
         if not len(self):
@@ -244,14 +300,19 @@ class Fleet:
         a_stop = idm.accel(self.v, v0, gap_stop, self.v, 0.0, idm.stop_gap)
         # IDM alone brakes late and then hard for standing targets: also brake at the constant deceleration
         # that meets each target (a curve, a stop line, the lead's speed behind it) once it exceeds b_start
-        need = np.maximum.reduce([b_curve, _need(self.v, 0.0, gap_stop - idm.stop_gap),
-                                  _need(self.v, np.maximum(v_obj, 0.0), gap_lead - idm.min_gap)])
+        need = np.maximum.reduce(
+            [
+                b_curve,
+                _need(self.v, 0.0, gap_stop - idm.stop_gap),
+                _need(self.v, np.maximum(v_obj, 0.0), gap_lead - idm.min_gap),
+            ]
+        )
         a_kinematic = np.where(need > idm.b_start, -1.05 * need, np.inf)
         a = np.minimum.reduce([a_lead, a_stop, a_kinematic])
         limited = np.clip(np.maximum(a, -0.3 - self.v / idm.stop_tau), self.a - idm.jerk * DT, self.a + idm.jerk * DT)
         return np.maximum(np.where(a < -idm.b_emergency, a, limited), -idm.b_max)
 
-    def _blocking(self, obstacles: "Obstacles", xy: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _blocking(self, obstacles: Obstacles, xy: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N,) arc length and along-path speed of the first obstacle point inside each swept corridor.
 
         Three stages keep it cheap: obstacle centres within reach of the vehicle, then within reach of its
@@ -264,11 +325,13 @@ class Fleet:
         pos = self.poses()
         c, r = obstacles.centres, obstacles.radius  # (E, 2), (E,)
         d2 = (pos[:, :1] - c[None, :, 0]) ** 2 + (pos[:, 1:2] - c[None, :, 1]) ** 2  # (N, E)
-        near = (d2 < (idm.lookahead + r[None] + 2.0) ** 2) & (self.track_ids[:, None] != obstacles.ids[obstacles.owner][None])
+        near = (d2 < (idm.lookahead + r[None] + 2.0) ** 2) & (
+            self.track_ids[:, None] != obstacles.ids[obstacles.owner][None]
+        )
         qi, qe = np.nonzero(near)
         # a point on a 2 m chord is within 1 m of one of its end samples
         reach = self.half_width[qi] + 0.5 + 0.5 * CORRIDOR_STEP + r[qe]
-        close = ((sx[qi] - c[qe, :1]) ** 2 + (sy[qi] - c[qe, 1:]) ** 2).min(1) < reach ** 2
+        close = ((sx[qi] - c[qe, :1]) ** 2 + (sy[qi] - c[qe, 1:]) ** 2).min(1) < reach**2
         qi, qe = qi[close], qe[close]
         s_hit, v_along = np.full(n, np.inf), np.zeros(n)
         if not len(qi):
@@ -315,8 +378,9 @@ class Obstacles:
     owner: np.ndarray  # (E,) row in ids / velocities
 
     @classmethod
-    def from_boxes(cls, ids: np.ndarray, boxes: np.ndarray, boxes_ahead: np.ndarray,
-                   velocities: np.ndarray) -> "Obstacles":
+    def from_boxes(
+        cls, ids: np.ndarray, boxes: np.ndarray, boxes_ahead: np.ndarray, velocities: np.ndarray
+    ) -> Obstacles:
         both = np.concatenate([boxes, boxes_ahead])
         corners = box_polygon_xy(both) if len(both) else np.zeros((0, 4, 2))
         centres = both[:, :2]
@@ -324,8 +388,9 @@ class Obstacles:
         along = np.linspace(-0.5, 0.5, AXIS_POINTS)[None, :, None] * both[:, None, 3:4]
         axis = centres[:, None] + along * np.stack([np.cos(both[:, 6]), np.sin(both[:, 6])], -1)[:, None]
         points = np.concatenate([corners, axis], 1)
-        return cls(ids, velocities, points, centres, np.hypot(both[:, 3], both[:, 4]) / 2,
-                   np.tile(np.arange(len(ids)), 2))
+        return cls(
+            ids, velocities, points, centres, np.hypot(both[:, 3], both[:, 4]) / 2, np.tile(np.arange(len(ids)), 2)
+        )
 
 
 @dataclass
@@ -398,8 +463,9 @@ class StaticObject:
         return np.zeros(2)
 
 
-def crossings_clear(walks: np.ndarray, centres: np.ndarray, velocities: np.ndarray, clearance: float = 8.0
-                    ) -> np.ndarray:
+def crossings_clear(
+    walks: np.ndarray, centres: np.ndarray, velocities: np.ndarray, clearance: float = 8.0
+) -> np.ndarray:
     """(P,) per crossing walk line (P, 2, 2): no moving vehicle approaching closer than ~4 s of travel and
     none still on or beside the crossing (within ``clearance`` of its centre)."""
     rel = walks.mean(1)[:, None] - centres[None]  # (P, N, 2)

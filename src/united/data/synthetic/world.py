@@ -17,8 +17,17 @@ from united.data.geometry import wrap_angle
 from united.data.schema import FRAME_DT
 from united.data.synthetic import polyline as pl
 from united.data.synthetic.roads import RED, RoadConfig, RoadNetwork, build_network
-from united.data.synthetic.traffic import (DT, IDM, LABEL, SIZES, Fleet, Obstacles, Pedestrian, StaticObject,
-                                           crossings_clear)
+from united.data.synthetic.traffic import (
+    DT,
+    IDM,
+    LABEL,
+    SIZES,
+    Fleet,
+    Obstacles,
+    Pedestrian,
+    StaticObject,
+    crossings_clear,
+)
 
 # nuPlan Chrysler Pacifica; the ego frame origin is the rear axle.
 EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT = 5.176, 2.297, 1.777
@@ -84,8 +93,17 @@ class World:
         # Row 0 of the fleet is the expert ego on its route (reference point: rear axle), driving at each lane's
         # speed limit (PDM-Closed's target); agents follow.
         self.fleet = Fleet(net, config.idm, self.rng)
-        self.fleet.add(net.route, config.ego_start_s, v0, np.inf, np.array([EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT]), -1,
-                       -1, front=EGO_FRONT, extendable=False)
+        self.fleet.add(
+            net.route,
+            config.ego_start_s,
+            v0,
+            np.inf,
+            np.array([EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT]),
+            -1,
+            -1,
+            front=EGO_FRONT,
+            extendable=False,
+        )
         self.fleet.v[0] = self._comfortable_start(v0)
         self.ego_pose = self.fleet.poses()[0]
         self.ego_v, self.ego_a, self.ego_yaw_rate = float(self.fleet.v[0]), 0.0, 0.0
@@ -115,7 +133,10 @@ class World:
         ego_xy = self.ego_pose[:2]
         taken: list[np.ndarray] = [ego_xy + 1.461 * np.array([np.cos(self.ego_pose[2]), np.sin(self.ego_pose[2])])]
         for lane in net.lanes.values():
-            if lane.connector or np.min(np.linalg.norm(self.route_points[::4, None] - lane.points[None], axis=-1)) > tc.spawn_radius:
+            if (
+                lane.connector
+                or np.min(np.linalg.norm(self.route_points[::4, None] - lane.points[None], axis=-1)) > tc.spawn_radius
+            ):
                 continue
             outer = any(lane.id in (r.forward[-1], r.backward[-1]) for r in net.roads)
             s = float(rng.uniform(3, tc.vehicle_gap[1]))
@@ -128,10 +149,15 @@ class World:
         self._spawn_pedestrians()
         self._spawn_roadside()
 
-    def _spawn_vehicle(self, lane_id: int, s: float, outer: bool, taken: list[np.ndarray], stalled: bool = False) -> None:
+    def _spawn_vehicle(
+        self, lane_id: int, s: float, outer: bool, taken: list[np.ndarray], stalled: bool = False
+    ) -> None:
         rng, net = self.rng, self.network
-        name = "bicycle" if outer and rng.random() < self.config.traffic.p_bicycle else (
-            "truck" if rng.random() < self.config.traffic.p_truck else "car")
+        name = (
+            "bicycle"
+            if outer and rng.random() < self.config.traffic.p_bicycle
+            else ("truck" if rng.random() < self.config.traffic.p_truck else "car")
+        )
         name = "car" if stalled else name
         size = self._size(name)
         # cars keep to 80-100 % of each lane's limit, cyclists to their own speed (below every limit)
@@ -159,16 +185,31 @@ class World:
             for _ in range(int(rng.integers(tc.peds_per_crosswalk[0], tc.peds_per_crosswalk[1] + 1))):
                 walk = cw.walk if rng.random() < 0.5 else cw.walk[::-1].copy()
                 walk = walk + rng.uniform(-1.0, 1.0) * (cw.polygon[0] - cw.polygon[1]) / 3.0  # spread along the band
-                self.pedestrians.append(Pedestrian(self._new_id(), self._size("pedestrian"), walk,
-                                                   float(rng.uniform(1.1, 1.6)), wait=float(rng.uniform(0, 6)), gated=True))
+                self.pedestrians.append(
+                    Pedestrian(
+                        self._new_id(),
+                        self._size("pedestrian"),
+                        walk,
+                        float(rng.uniform(1.1, 1.6)),
+                        wait=float(rng.uniform(0, 6)),
+                        gated=True,
+                    )
+                )
         for _ in range(int(rng.integers(tc.sidewalk_peds[0], tc.sidewalk_peds[1] + 1))):
             ref, s0, side = self._roadside_spot(margin=2.5)
             path = pl.offset(ref, side)
             s = pl.cumulative_length(path)
             keep = (s > s0 - 20) & (s < s0 + 20)
             if keep.sum() >= 2:
-                self.pedestrians.append(Pedestrian(self._new_id(), self._size("pedestrian"), path[keep].copy(),
-                                                   float(rng.uniform(1.0, 1.5)), s=float(rng.uniform(0, 20))))
+                self.pedestrians.append(
+                    Pedestrian(
+                        self._new_id(),
+                        self._size("pedestrian"),
+                        path[keep].copy(),
+                        float(rng.uniform(1.0, 1.5)),
+                        s=float(rng.uniform(0, 20)),
+                    )
+                )
 
     def _roadside_spot(self, margin: float) -> tuple[np.ndarray, float, float]:
         """A random road reference, arc length and signed lateral offset just beyond the kerb."""
@@ -180,7 +221,9 @@ class World:
     def _spawn_roadside(self) -> None:
         rng, tc = self.rng, self.config.traffic
         kinds = ["parked"] * int(rng.integers(tc.parked[0], tc.parked[1] + 1)) + [
-            str(rng.choice(["traffic_cone", "barrier"])) for _ in range(int(rng.integers(tc.statics[0], tc.statics[1] + 1)))]
+            str(rng.choice(["traffic_cone", "barrier"]))
+            for _ in range(int(rng.integers(tc.statics[0], tc.statics[1] + 1)))
+        ]
         for kind in kinds:
             name = "car" if kind == "parked" else kind
             size = self._size(name)
@@ -252,8 +295,9 @@ class World:
         elif isinstance(command, EgoControl):
             x, y, yaw = self.ego_pose
             yaw_new = yaw + self.ego_v / EGO_WHEELBASE * np.tan(command.steering) * DT
-            self.ego_pose = np.array([x + self.ego_v * np.cos(yaw) * DT, y + self.ego_v * np.sin(yaw) * DT,
-                                      float(wrap_angle(yaw_new))])
+            self.ego_pose = np.array(
+                [x + self.ego_v * np.cos(yaw) * DT, y + self.ego_v * np.sin(yaw) * DT, float(wrap_angle(yaw_new))]
+            )
         else:
             self.ego_pose = self._track_trajectory(np.asarray(command, np.float64))
 
@@ -266,7 +310,9 @@ class World:
         local = np.array([np.interp(DT, t, full[:, 0]), np.interp(DT, t, full[:, 1]), np.interp(DT, t, yaw)])
         x, y, yaw0 = self.ego_pose
         c, s = np.cos(yaw0), np.sin(yaw0)
-        return np.array([x + c * local[0] - s * local[1], y + s * local[0] + c * local[1], float(wrap_angle(yaw0 + local[2]))])
+        return np.array(
+            [x + c * local[0] - s * local[1], y + s * local[0] + c * local[1], float(wrap_angle(yaw0 + local[2]))]
+        )
 
     def route_progress(self) -> float:
         """Arc length of the route point nearest to the rear axle."""
@@ -279,11 +325,23 @@ class World:
         vel = np.concatenate([self.fleet.velocities()[1:], np.array([o.velocity() for o in others]).reshape(-1, 2)])
         ids = np.concatenate([self.fleet.track_ids[1:], [o.track_id for o in others]]).astype(np.int64)
         labels = np.concatenate([self.fleet.labels[1:], [o.label for o in others]]).astype(np.int64)
-        red = [lane.id for lane in self.network.lanes.values()
-               if lane.connector and self.network.light_state(lane, self.time) == RED]
-        return Snapshot(self.time, self.ego_pose.copy(), np.array([self.ego_v, 0.0]),
-                        np.array([self.ego_a, self.ego_v * self.ego_yaw_rate]), float(self.fleet.s[0]),
-                        ids, labels, boxes, vel, np.array(red, np.int64))
+        red = [
+            lane.id
+            for lane in self.network.lanes.values()
+            if lane.connector and self.network.light_state(lane, self.time) == RED
+        ]
+        return Snapshot(
+            self.time,
+            self.ego_pose.copy(),
+            np.array([self.ego_v, 0.0]),
+            np.array([self.ego_a, self.ego_v * self.ego_yaw_rate]),
+            float(self.fleet.s[0]),
+            ids,
+            labels,
+            boxes,
+            vel,
+            np.array(red, np.int64),
+        )
 
 
 def simulate(world: World, frames: int, warmup_s: float = 2.0, frame_dt: float = FRAME_DT) -> list[Snapshot]:

@@ -6,5 +6,15 @@ from .two_stage import TwoStageMapping, parse_mappings, share_pair_comfort, two_
 
 # PDMSMetric (torch) lives in .metric so that scoring workers never import torch.
 
-__all__ = ["PDMScenario", "Tracks", "PDMResult", "PDMScorer", "mean_scores", "score_many", "TwoStageMapping",
-           "parse_mappings", "share_pair_comfort", "two_stage_scores"]
+__all__ = [
+    "PDMScenario",
+    "Tracks",
+    "PDMResult",
+    "PDMScorer",
+    "mean_scores",
+    "score_many",
+    "TwoStageMapping",
+    "parse_mappings",
+    "share_pair_comfort",
+    "two_stage_scores",
+]

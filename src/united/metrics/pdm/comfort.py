@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
-from .common import DT, REAR_AXLE_TO_CENTER, StateIndex as S
+from .common import DT, REAR_AXLE_TO_CENTER
+from .common import StateIndex as S
 
 MIN_LON_ACCEL, MAX_LON_ACCEL = -4.05, 2.40  # m/s^2
 MAX_ABS_LAT_ACCEL = 4.89  # m/s^2
@@ -71,14 +72,17 @@ def comfort_checks(states: np.ndarray, windows: Windows = V1_WINDOWS) -> np.ndar
     """(B, T, 11) states at DT -> (B, 6) bool: lon accel, lat accel, jerk, lon jerk, yaw accel, yaw rate."""
     n = states.shape[1]
     acc_w, jerk_w = windows.accel or n, windows.jerk or n
-    return np.stack([
-        _within(_acceleration(states, "x", acc_w, windows.centre), MIN_LON_ACCEL, MAX_LON_ACCEL),
-        _within(_acceleration(states, "y", acc_w, windows.centre), -MAX_ABS_LAT_ACCEL, MAX_ABS_LAT_ACCEL),
-        _within(_jerk(states, "magnitude", jerk_w), -MAX_ABS_JERK, MAX_ABS_JERK),
-        _within(_jerk(states, "x", jerk_w), -MAX_ABS_LON_JERK, MAX_ABS_LON_JERK),
-        _within(_yaw_derivative(states, 2, poly=3), -MAX_ABS_YAW_ACCEL, MAX_ABS_YAW_ACCEL),
-        _within(_yaw_derivative(states, 1), -MAX_ABS_YAW_RATE, MAX_ABS_YAW_RATE),
-    ], -1)
+    return np.stack(
+        [
+            _within(_acceleration(states, "x", acc_w, windows.centre), MIN_LON_ACCEL, MAX_LON_ACCEL),
+            _within(_acceleration(states, "y", acc_w, windows.centre), -MAX_ABS_LAT_ACCEL, MAX_ABS_LAT_ACCEL),
+            _within(_jerk(states, "magnitude", jerk_w), -MAX_ABS_JERK, MAX_ABS_JERK),
+            _within(_jerk(states, "x", jerk_w), -MAX_ABS_LON_JERK, MAX_ABS_LON_JERK),
+            _within(_yaw_derivative(states, 2, poly=3), -MAX_ABS_YAW_ACCEL, MAX_ABS_YAW_ACCEL),
+            _within(_yaw_derivative(states, 1), -MAX_ABS_YAW_RATE, MAX_ABS_YAW_RATE),
+        ],
+        -1,
+    )
 
 
 def to_center(states: np.ndarray) -> np.ndarray:

@@ -48,6 +48,6 @@ def initial_state(velocity: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
     """(11,) ego state at the origin of its own rear-axle frame, as navsim's ego_status_to_ego_state builds it from a
     NAVSIM ego status: rear-axle velocity and acceleration; tire steering angle and yaw rate 0 (not logged)."""
     s = np.zeros(STATE_DIM)
-    s[StateIndex.VELOCITY_X:StateIndex.VELOCITY_Y + 1] = velocity
-    s[StateIndex.ACCELERATION_X:StateIndex.ACCELERATION_Y + 1] = acceleration
+    s[StateIndex.VELOCITY_X : StateIndex.VELOCITY_Y + 1] = velocity
+    s[StateIndex.ACCELERATION_X : StateIndex.ACCELERATION_Y + 1] = acceleration
     return s

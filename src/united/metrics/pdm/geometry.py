@@ -13,9 +13,15 @@ FRONT_LEFT, REAR_LEFT, REAR_RIGHT, FRONT_RIGHT, CENTER = range(5)
 
 def ego_coords(states: np.ndarray) -> np.ndarray:
     """(..., 11) rear-axle states -> (..., 5, 2) corners FL, RL, RR, FR and the box centre."""
-    local = np.array([[EGO_FRONT_LENGTH, EGO_WIDTH / 2], [-EGO_REAR_LENGTH, EGO_WIDTH / 2],
-                      [-EGO_REAR_LENGTH, -EGO_WIDTH / 2], [EGO_FRONT_LENGTH, -EGO_WIDTH / 2],
-                      [REAR_AXLE_TO_CENTER, 0.0]])
+    local = np.array(
+        [
+            [EGO_FRONT_LENGTH, EGO_WIDTH / 2],
+            [-EGO_REAR_LENGTH, EGO_WIDTH / 2],
+            [-EGO_REAR_LENGTH, -EGO_WIDTH / 2],
+            [EGO_FRONT_LENGTH, -EGO_WIDTH / 2],
+            [REAR_AXLE_TO_CENTER, 0.0],
+        ]
+    )
     return _place(local, states[..., StateIndex.X], states[..., StateIndex.Y], states[..., StateIndex.HEADING])
 
 
@@ -24,14 +30,16 @@ def box_coords(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, length: np.ndarray
     sign = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], np.float64) * 0.5
     local = sign * np.stack([length, width], -1)[..., None, :]  # (..., 4, 2)
     c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-    return np.stack([x[..., None] + c * local[..., 0] - s * local[..., 1],
-                     y[..., None] + s * local[..., 0] + c * local[..., 1]], -1)
+    return np.stack(
+        [x[..., None] + c * local[..., 0] - s * local[..., 1], y[..., None] + s * local[..., 0] + c * local[..., 1]], -1
+    )
 
 
 def _place(local: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-    return np.stack([x[..., None] + c * local[:, 0] - s * local[:, 1],
-                     y[..., None] + s * local[:, 0] + c * local[:, 1]], -1)
+    return np.stack(
+        [x[..., None] + c * local[:, 0] - s * local[:, 1], y[..., None] + s * local[:, 0] + c * local[:, 1]], -1
+    )
 
 
 class OccupancyMap:

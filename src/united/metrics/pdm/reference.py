@@ -9,8 +9,8 @@ obstacles). The 15 proposals are simulated and scored (v1) against that forecast
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import shapely
@@ -34,8 +34,13 @@ FORECAST_STEPS = 52  # observation indices 0 .. 51 (50 samples + resolution)
 # pdm_object_manager.py MAX_STATIC_OBJECTS / MAX_DYNAMIC_OBJECTS (nuPlan VEHICLE, PEDESTRIAN, BICYCLE), in the order
 # get_nearest_objects returns them
 OBJECT_CAPS = {"static": 50, "vehicle": 50, "pedestrian": 25, "bicycle": 10}
-_GROUP_OF_LABEL = np.array([{"pedestrian": "pedestrian", "bicycle": "bicycle", "motorcycle": "bicycle"}.get(
-    c, "vehicle") for c in AGENT_CLASSES] + ["vehicle"])  # the last entry: label -1 (unknown) counts as a vehicle
+_GROUP_OF_LABEL = np.array(
+    [
+        {"pedestrian": "pedestrian", "bicycle": "bicycle", "motorcycle": "bicycle"}.get(c, "vehicle")
+        for c in AGENT_CLASSES
+    ]
+    + ["vehicle"]
+)  # the last entry: label -1 (unknown) counts as a vehicle
 
 
 @dataclass
@@ -61,8 +66,9 @@ def observed_objects(tracks: Tracks) -> np.ndarray:
     now, dist = now[dist <= MAP_RADIUS], dist[dist <= MAP_RADIUS]
     labels = np.full(len(tracks.tokens), -1) if tracks.labels is None else tracks.labels
     group = np.where(tracks.is_agent[now], _GROUP_OF_LABEL[labels[now]], "static")
-    return np.concatenate([now[group == g][np.argsort(dist[group == g])][:cap] for g, cap in OBJECT_CAPS.items()]
-                          ).astype(np.int64)
+    return np.concatenate(
+        [now[group == g][np.argsort(dist[group == g])][:cap] for g, cap in OBJECT_CAPS.items()]
+    ).astype(np.int64)
 
 
 def forecast(scenario: PDMScenario) -> Forecast:
@@ -76,23 +82,33 @@ def forecast(scenario: PDMScenario) -> Forecast:
     t = (np.arange(FORECAST_STEPS) // OBSERVATION_RES * OBSERVATION_RES) * DT  # (S,)
     move = np.where(is_agent, speed, 0.0)[None] * t[:, None]
     xs, ys = x[None] + move * np.cos(heading)[None], y[None] + move * np.sin(heading)[None]
-    boxes = np.stack([xs, ys, np.broadcast_to(yaw, xs.shape), np.broadcast_to(length, xs.shape),
-                      np.broadcast_to(width, xs.shape)], -1)
+    boxes = np.stack(
+        [xs, ys, np.broadcast_to(yaw, xs.shape), np.broadcast_to(length, xs.shape), np.broadcast_to(width, xs.shape)],
+        -1,
+    )
     polygons = shapely.polygons(box_coords(*np.moveaxis(boxes, -1, 0)))  # (S, M)
     tokens = [tr.tokens[k] for k in keep]
     red = [p for p, on in zip(scenario.red_lights, scenario.red_light_active[0]) if on]
     red_polys = np.array([shapely.Polygon(p) for p in red], dtype=object)
     ego = shapely.Polygon(ego_coords(np.zeros(STATE_DIM))[:4])
-    collided = np.concatenate([shapely.intersects(polygons[0], ego),
-                               np.array([ego.within(p) for p in red_polys], bool)])
+    collided = np.concatenate(
+        [shapely.intersects(polygons[0], ego), np.array([ego.within(p) for p in red_polys], bool)]
+    )
     all_polys = np.concatenate([polygons, np.broadcast_to(red_polys, (FORECAST_STEPS, len(red)))], 1)
     n_red = len(red)
-    forecast_tracks = Tracks(tokens, boxes, np.broadcast_to(np.where(is_agent, speed, 0.0), xs.shape).copy(),
-                             is_agent.copy())
-    return Forecast(tokens + [f"red_light_{k}" for k in range(n_red)], all_polys, forecast_tracks,
-                    np.concatenate([np.where(is_agent, speed, 0.0), np.zeros(n_red)]),
-                    np.concatenate([yaw, np.zeros(n_red)]), np.concatenate([is_agent, np.zeros(n_red, bool)]),
-                    np.concatenate([np.zeros(len(tokens), bool), np.ones(n_red, bool)]), collided)
+    forecast_tracks = Tracks(
+        tokens, boxes, np.broadcast_to(np.where(is_agent, speed, 0.0), xs.shape).copy(), is_agent.copy()
+    )
+    return Forecast(
+        tokens + [f"red_light_{k}" for k in range(n_red)],
+        all_polys,
+        forecast_tracks,
+        np.concatenate([np.where(is_agent, speed, 0.0), np.zeros(n_red)]),
+        np.concatenate([yaw, np.zeros(n_red)]),
+        np.concatenate([is_agent, np.zeros(n_red, bool)]),
+        np.concatenate([np.zeros(len(tokens), bool), np.ones(n_red, bool)]),
+        collided,
+    )
 
 
 class Path:
@@ -118,7 +134,7 @@ class Path:
             return shapely.LineString(self.poses[inside, :2])
         return shapely.ops.substring(self.line, start, end)
 
-    def offset(self, d: float) -> "Path":
+    def offset(self, d: float) -> Path:
         """parallel_discrete_path: every point moved by ``d`` along its left normal."""
         h = self.poses[:, 2]
         return Path(np.stack([self.poses[:, 0] - d * np.sin(h), self.poses[:, 1] + d * np.cos(h), h], -1))
@@ -148,7 +164,8 @@ def _unroll(path: Path, fc: Forecast, v0: float, targets: np.ndarray) -> np.ndar
     poses = np.zeros((n, NUM_POSES + 1, 3))
     poses[:, 0] = path.interpolate(np.array([s0]))[0]
     corridor = path.substring(s0, s0 + abs(targets.max()) * TRAJECTORY_POSES * DT).buffer(
-        EGO_WIDTH / 2, cap_style="square")
+        EGO_WIDTH / 2, cap_style="square"
+    )
     lead = np.zeros((n, 3))  # progress, velocity, rear length; zero before the first selection (navsim)
     for t in range(1, NUM_POSES + 1):
         if t % LEAD_UPDATE == 0:
@@ -162,8 +179,9 @@ def _unroll(path: Path, fc: Forecast, v0: float, targets: np.ndarray) -> np.ndar
     return poses
 
 
-def _select_leads(path: Path, fc: Forecast, corridor, t: int, progress: np.ndarray, poses: np.ndarray,
-                  previous: np.ndarray) -> np.ndarray:
+def _select_leads(
+    path: Path, fc: Forecast, corridor, t: int, progress: np.ndarray, poses: np.ndarray, previous: np.ndarray
+) -> np.ndarray:
     """PDMGenerator._update_leading_agents. One row buffer is shared by the proposals of a path, so a value not
     written for a proposal (the velocity when driving free or behind a red light, the rear length behind an
     object) carries over from the proposal before it, as in navsim."""
@@ -194,15 +212,15 @@ def pdm_closed_proposals(scenario: PDMScenario) -> tuple[np.ndarray, Forecast, P
     targets = SPEED_FRACTIONS * limit
     fc = forecast(scenario)
     v0 = float(scenario.ego[3])  # rear-axle longitudinal velocity
-    poses = np.concatenate([_unroll(centre if d == 0.0 else centre.offset(d), fc, v0, targets)
-                            for d in LATERAL_OFFSETS])
+    poses = np.concatenate(
+        [_unroll(centre if d == 0.0 else centre.offset(d), fc, v0, targets) for d in LATERAL_OFFSETS]
+    )
     states = np.zeros((*poses.shape[:2], STATE_DIM))
     states[..., :3] = poses
     return states, fc, centre
 
 
-def pdm_closed_reference(scenario: PDMScenario, score_fn: Callable[[np.ndarray, Forecast], np.ndarray]
-                         ) -> np.ndarray:
+def pdm_closed_reference(scenario: PDMScenario, score_fn: Callable[[np.ndarray, Forecast], np.ndarray]) -> np.ndarray:
     """(41, 11) IDM states of the proposal that ``score_fn`` (simulate + score against the forecast) ranks first."""
     proposals, fc, _ = pdm_closed_proposals(scenario)
     return proposals[int(np.argmax(score_fn(proposals, fc)))]

@@ -10,7 +10,8 @@ import shapely
 
 from ...data.geometry import relative_pose, rotate_vectors, transform_boxes, transform_points, transform_yaw
 from ...data.schema import AGENT_CLASSES, Clip, Frame, SchemaError
-from .common import DT, HISTORY_S, STATE_DIM, STATIC_CLASSES, StateIndex as S, initial_state
+from .common import DT, HISTORY_S, STATE_DIM, STATIC_CLASSES, initial_state
+from .common import StateIndex as S
 from .geometry import ego_coords
 
 LANE_LAYERS = ("lane", "lane_connector")
@@ -36,7 +37,7 @@ class Tracks:
     labels: np.ndarray | None = None  # (M,) AGENT_CLASSES index (PDM-Closed's per-class object caps)
 
     @classmethod
-    def empty(cls, steps: int = V1_STEPS) -> "Tracks":
+    def empty(cls, steps: int = V1_STEPS) -> Tracks:
         return cls([], np.zeros((steps, 0, 5)), np.zeros((steps, 0)), np.zeros((0,), bool))
 
 
@@ -60,11 +61,12 @@ class PDMScenario:
         if len(self.centerline) < 2:
             raise SchemaError(f"scene {self.token}: 'map.route' needs >= 2 points for the PDM centerline")
         if self.human_trajectory.shape != (8, 3):
-            raise SchemaError(f"scene {self.token}: 'ego_future.poses' has shape {self.human_trajectory.shape}, "
-                              "expected (8, 3)")
+            raise SchemaError(
+                f"scene {self.token}: 'ego_future.poses' has shape {self.human_trajectory.shape}, expected (8, 3)"
+            )
 
     @classmethod
-    def from_clip(cls, clip: Clip) -> "PDMScenario":
+    def from_clip(cls, clip: Clip) -> PDMScenario:
         cur = clip.current
         frames = [cur, *clip.future]
         times = np.array([f.timestamp - cur.timestamp for f in frames])
@@ -75,8 +77,11 @@ class PDMScenario:
         if len(centerline) < 2:
             raise SchemaError(f"scene {cur.token}: 'map.route' needs >= 2 points for the PDM centerline")
         lanes = [p for layer in LANE_LAYERS for p in cur.map.polygons.get(layer, [])]
-        own = [c for layer in LANE_LAYERS for c in _own_centerlines(cur.map.polygons.get(layer, []), cur.map,
-                                                                   cur.map.polygon_ids.get(layer))]
+        own = [
+            c
+            for layer in LANE_LAYERS
+            for c in _own_centerlines(cur.map.polygons.get(layer, []), cur.map, cur.map.polygon_ids.get(layer))
+        ]
         route_lanes = [p for p, c in zip(lanes, own) if _lane_on_route(p, c, cur.map, centerline)]
         red, active = _red_lights(frames, times, grid, centerline)
         speed_limit = _starting_lane_speed_limit(lanes, own, cur.map, centerline)
@@ -86,13 +91,20 @@ class PDMScenario:
         if times[-1] < grid[-1] - 1e-6:
             notes.append(f"tracks end at {times[-1]:.1f} s (navsim v1 caches 5 s)")
         return cls(
-            token=cur.token, ego=initial_state(cur.ego.velocity, cur.ego.acceleration),
+            token=cur.token,
+            ego=initial_state(cur.ego.velocity, cur.ego.acceleration),
             tracks=_interpolate_tracks(frames, times, grid),
             polygons={k: [np.asarray(p, np.float64) for p in v] for k, v in cur.map.polygons.items()},
-            route_lanes=route_lanes, centerline=centerline,
+            route_lanes=route_lanes,
+            centerline=centerline,
             human_trajectory=np.asarray(cur.ego_future.poses, np.float64),
-            human_history=_human_history(clip), red_lights=red, red_light_active=active,
-            speed_limit=speed_limit, timestamp=cur.timestamp, notes=tuple(notes))
+            human_history=_human_history(clip),
+            red_lights=red,
+            red_light_active=active,
+            speed_limit=speed_limit,
+            timestamp=cur.timestamp,
+            notes=tuple(notes),
+        )
 
 
 def _by_roadblock(mp) -> bool:
@@ -139,7 +151,7 @@ def _starting_lane_speed_limit(polygons: list[np.ndarray], own: list[int], mp, c
         for c in under:
             line = np.asarray(mp.centerlines[c], np.float64)[:, :2]
             k = int(np.argmin(np.linalg.norm(line, axis=-1)))
-            seg = line[min(k, len(line) - 2):min(k, len(line) - 2) + 2]
+            seg = line[min(k, len(line) - 2) : min(k, len(line) - 2) + 2]
             errors.append(abs(np.angle(np.exp(1j * np.arctan2(*(seg[1] - seg[0])[::-1])))))
         return float(mp.centerline_speed_limits[under[int(np.argmin(errors))]])
     coords = ego_coords(np.zeros(STATE_DIM))  # the footprint at the origin
@@ -168,8 +180,16 @@ def _interpolate_tracks(frames: list[Frame], times: np.ndarray, grid: np.ndarray
         m = _to_current(f, frames[0])
         boxes, vel = transform_boxes(f.agents.boxes, m), rotate_vectors(f.agents.velocities, m)
         for i, tid in enumerate(f.agents.track_ids):
-            row = [t, boxes[i, 0], boxes[i, 1], boxes[i, 6], boxes[i, 3], boxes[i, 4], np.hypot(*vel[i]),
-                   abs(np.angle(np.exp(1j * (boxes[i, 6] - np.arctan2(vel[i, 1], vel[i, 0]))))) >= np.pi / 2]
+            row = [
+                t,
+                boxes[i, 0],
+                boxes[i, 1],
+                boxes[i, 6],
+                boxes[i, 3],
+                boxes[i, 4],
+                np.hypot(*vel[i]),
+                abs(np.angle(np.exp(1j * (boxes[i, 6] - np.arctan2(vel[i, 1], vel[i, 0]))))) >= np.pi / 2,
+            ]
             samples.setdefault(int(tid), []).append((row, int(f.agents.labels[i])))
     if not samples:
         return Tracks.empty(len(grid))
@@ -194,8 +214,9 @@ def _interpolate_tracks(frames: list[Frame], times: np.ndarray, grid: np.ndarray
     return Tracks([str(i) for i in ids], boxes, speed, is_agent, reversing, labels)
 
 
-def _red_lights(frames: list[Frame], times: np.ndarray, grid: np.ndarray, centerline: np.ndarray
-                ) -> tuple[list[np.ndarray], np.ndarray]:
+def _red_lights(
+    frames: list[Frame], times: np.ndarray, grid: np.ndarray, centerline: np.ndarray
+) -> tuple[list[np.ndarray], np.ndarray]:
     """On-route red lane connectors of every 2 Hz frame, active from that frame until the next one (on route by
     the current frame's roadblocks)."""
     # MapData carries the corrected route only: navsim main's scoring observation takes the red lights by the raw
@@ -208,7 +229,7 @@ def _red_lights(frames: list[Frame], times: np.ndarray, grid: np.ndarray, center
         ids = f.map.polygon_ids.get("red_light")
         for k_red, p in enumerate(f.map.polygons.get("red_light", [])):
             p_cur = transform_points(np.asarray(p, np.float64), m)
-            own = _own_centerlines([p_cur], cur_map, None if ids is None else ids[k_red:k_red + 1])[0]
+            own = _own_centerlines([p_cur], cur_map, None if ids is None else ids[k_red : k_red + 1])[0]
             if _lane_on_route(p_cur, own, cur_map, centerline):
                 polys.append(p_cur)
                 owner.append(k)
@@ -225,8 +246,9 @@ def _human_history(clip: Clip) -> np.ndarray:
     knots = []
     for f in [*clip.history, cur]:
         m = _to_current(f, cur)
-        knots.append([f.timestamp - cur.timestamp, m[0, 3], m[1, 3], transform_yaw(0.0, m),
-                      *f.ego.velocity, *f.ego.acceleration])
+        knots.append(
+            [f.timestamp - cur.timestamp, m[0, 3], m[1, 3], transform_yaw(0.0, m), *f.ego.velocity, *f.ego.acceleration]
+        )
     knots = np.array(knots)
     knots[:, 3] = np.unwrap(knots[:, 3])
     t = np.arange(max(-HISTORY_S, knots[0, 0]), 0.0, DT)[:-1]
@@ -235,4 +257,3 @@ def _human_history(clip: Clip) -> np.ndarray:
     for c, col in enumerate(cols):
         out[:, col] = np.interp(t, knots[:, 0], knots[:, c + 1])
     return out  # yaw rate, yaw acceleration and steering 0, as ego_status_to_ego_state leaves them
-

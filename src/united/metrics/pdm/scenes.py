@@ -8,8 +8,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...data.geometry import pose_matrix, transform_points, wrap_angle
-from ...data.schema import (AGENT_CLASSES, AGENT_FUTURE_STEPS, EGO_FUTURE_STEPS, PATH_POINTS, SPEED_STEPS, Agents,
-                            Cameras, Clip, EgoFuture, EgoState, Frame, MapData)
+from ...data.schema import (
+    AGENT_CLASSES,
+    AGENT_FUTURE_STEPS,
+    EGO_FUTURE_STEPS,
+    PATH_POINTS,
+    SPEED_STEPS,
+    Agents,
+    Cameras,
+    Clip,
+    EgoFuture,
+    EgoState,
+    Frame,
+    MapData,
+)
 
 LANE_WIDTH = 3.5
 
@@ -80,8 +92,14 @@ def lane_pieces(road: RoadSpec) -> list[LanePiece]:
         a, b = road.red_light
         xs = np.linspace(a, b, max(int(round(b - a)), 1) + 1)
         y = road.route_lane * LANE_WIDTH
-        pieces.append(LanePiece(_rect(a, b, y - LANE_WIDTH / 2, y + LANE_WIDTH / 2),
-                                np.stack([xs, np.full(len(xs), y)], -1), 300, road.route_lane))
+        pieces.append(
+            LanePiece(
+                _rect(a, b, y - LANE_WIDTH / 2, y + LANE_WIDTH / 2),
+                np.stack([xs, np.full(len(xs), y)], -1),
+                300,
+                road.route_lane,
+            )
+        )
     return pieces
 
 
@@ -90,14 +108,17 @@ def road_polygons(road: RoadSpec) -> dict[str, list[np.ndarray]]:
     red light)."""
     lo, hi = min(road.lanes + road.oncoming) - 0.5, max(road.lanes + road.oncoming) + 0.5
     x0, x1 = road.x_range
-    polys = {"drivable_area": [_rect(x0, x1, lo * LANE_WIDTH, hi * LANE_WIDTH)],
-             "lane": [p.polygon for p in lane_pieces(road) if p.roadblock < 300]}
+    polys = {
+        "drivable_area": [_rect(x0, x1, lo * LANE_WIDTH, hi * LANE_WIDTH)],
+        "lane": [p.polygon for p in lane_pieces(road) if p.roadblock < 300],
+    }
     if road.intersection:
         polys["intersection"] = [_rect(*road.intersection, lo * LANE_WIDTH, hi * LANE_WIDTH)]
     if road.red_light:
         half = LANE_WIDTH / 2
-        polys["red_light"] = [_rect(*road.red_light, road.route_lane * LANE_WIDTH - half,
-                                    road.route_lane * LANE_WIDTH + half)]
+        polys["red_light"] = [
+            _rect(*road.red_light, road.route_lane * LANE_WIDTH - half, road.route_lane * LANE_WIDTH + half)
+        ]
         polys["lane_connector"] = list(polys["red_light"])
     return polys
 
@@ -106,12 +127,24 @@ def _polygon_ids(pieces: list[LanePiece]) -> dict[str, np.ndarray]:
     """Centerline id (= piece index) of each lane / connector polygon, in ``road_polygons`` order."""
     lanes = [k for k, p in enumerate(pieces) if p.roadblock < 300]
     connectors = [k for k, p in enumerate(pieces) if p.roadblock == 300]
-    return {"lane": np.array(lanes, np.int64), "lane_connector": np.array(connectors, np.int64),
-            "red_light": np.array(connectors, np.int64)}
+    return {
+        "lane": np.array(lanes, np.int64),
+        "lane_connector": np.array(connectors, np.int64),
+        "red_light": np.array(connectors, np.int64),
+    }
 
 
-def _frame(index: int, t: float, start_time: float, ego_pose: np.ndarray, ego_speed: float,
-           agents: list[AgentSpec], road: RoadSpec, human: np.ndarray, token: str) -> Frame:
+def _frame(
+    index: int,
+    t: float,
+    start_time: float,
+    ego_pose: np.ndarray,
+    ego_speed: float,
+    agents: list[AgentSpec],
+    road: RoadSpec,
+    human: np.ndarray,
+    token: str,
+) -> Frame:
     ego2global = pose_matrix(*ego_pose)
     world2ego = np.linalg.inv(ego2global)
     seen = [a for a in agents if a.frames is None or index in a.frames]
@@ -120,36 +153,61 @@ def _frame(index: int, t: float, start_time: float, ego_pose: np.ndarray, ego_sp
     boxes[:, 6] = wrap_angle(boxes[:, 6] - ego_pose[2])
     n = len(seen)
     velocities = np.array([[a.vx, a.vy] for a in seen]).reshape(n, 2) @ world2ego[:2, :2].T
-    ag = Agents(boxes=boxes.astype(np.float32), velocities=velocities.astype(np.float32),
-                labels=np.array([AGENT_CLASSES.index(a.label) for a in seen], np.int64),
-                track_ids=np.array([a.track_id for a in seen], np.int64),
-                future=np.zeros((n, AGENT_FUTURE_STEPS, 2), np.float32),
-                future_valid=np.zeros((n, AGENT_FUTURE_STEPS), bool))
+    ag = Agents(
+        boxes=boxes.astype(np.float32),
+        velocities=velocities.astype(np.float32),
+        labels=np.array([AGENT_CLASSES.index(a.label) for a in seen], np.int64),
+        track_ids=np.array([a.track_id for a in seen], np.int64),
+        future=np.zeros((n, AGENT_FUTURE_STEPS, 2), np.float32),
+        future_valid=np.zeros((n, AGENT_FUTURE_STEPS), bool),
+    )
     x0, x1 = road.x_range
     route_x = np.arange(x0, x1 + 1e-6, 1.0)
     route = np.stack([route_x, np.full(len(route_x), road.route_lane * LANE_WIDTH + road.route_offset)], -1)
     pieces = lane_pieces(road)
-    mp = MapData(polygons={k: [transform_points(p, world2ego) for p in v] for k, v in road_polygons(road).items()},
-                 route=np.concatenate([transform_points(route, world2ego), np.zeros((len(route), 1))], -1),
-                 centerlines=[transform_points(p.centerline, world2ego) for p in pieces],
-                 centerline_ids=np.arange(len(pieces), dtype=np.int64),
-                 centerline_roadblock_ids=np.array([p.roadblock for p in pieces], np.int64),
-                 centerline_speed_limits=np.full(len(pieces), road.speed_limit, np.float32),
-                 route_roadblock_ids=np.unique([p.roadblock for p in pieces
-                                                if p.roadblock // 100 != 2]).astype(np.int64),
-                 polygon_ids=_polygon_ids(pieces))
+    mp = MapData(
+        polygons={k: [transform_points(p, world2ego) for p in v] for k, v in road_polygons(road).items()},
+        route=np.concatenate([transform_points(route, world2ego), np.zeros((len(route), 1))], -1),
+        centerlines=[transform_points(p.centerline, world2ego) for p in pieces],
+        centerline_ids=np.arange(len(pieces), dtype=np.int64),
+        centerline_roadblock_ids=np.array([p.roadblock for p in pieces], np.int64),
+        centerline_speed_limits=np.full(len(pieces), road.speed_limit, np.float32),
+        route_roadblock_ids=np.unique([p.roadblock for p in pieces if p.roadblock // 100 != 2]).astype(np.int64),
+        polygon_ids=_polygon_ids(pieces),
+    )
     cams = Cameras(names=(), intrinsics=np.zeros((0, 3, 3)), cam2ego=np.zeros((0, 4, 4)), image_size=(0, 0))
-    future = EgoFuture(poses=human, valid=np.ones(EGO_FUTURE_STEPS, bool), path=np.zeros((PATH_POINTS, 2)),
-                       path_valid=np.zeros(PATH_POINTS, bool), speed=np.zeros(SPEED_STEPS),
-                       speed_valid=np.zeros(SPEED_STEPS, bool))
+    future = EgoFuture(
+        poses=human,
+        valid=np.ones(EGO_FUTURE_STEPS, bool),
+        path=np.zeros((PATH_POINTS, 2)),
+        path_valid=np.zeros(PATH_POINTS, bool),
+        speed=np.zeros(SPEED_STEPS),
+        speed_valid=np.zeros(SPEED_STEPS, bool),
+    )
     ego = EgoState(ego2global=ego2global, velocity=np.array([ego_speed, 0.0]), acceleration=np.zeros(2))
-    return Frame(token=f"{token}_{index}" if index else token, scene="hand", index=index, timestamp=start_time + t,
-                 cameras=cams, ego=ego, agents=ag, map=mp, ego_future=future)
+    return Frame(
+        token=f"{token}_{index}" if index else token,
+        scene="hand",
+        index=index,
+        timestamp=start_time + t,
+        cameras=cams,
+        ego=ego,
+        agents=ag,
+        map=mp,
+        ego_future=future,
+    )
 
 
-def straight_clip(ego_speed: float = 10.0, agents: list[AgentSpec] = (), road: RoadSpec = RoadSpec(),
-                  human: np.ndarray | None = None, num_future: int = 10, num_history: int = 3,
-                  token: str = "scene", start_time: float = 0.0) -> Clip:
+def straight_clip(
+    ego_speed: float = 10.0,
+    agents: list[AgentSpec] = (),
+    road: RoadSpec = RoadSpec(),
+    human: np.ndarray | None = None,
+    num_future: int = 10,
+    num_history: int = 3,
+    token: str = "scene",
+    start_time: float = 0.0,
+) -> Clip:
     """A clip whose logged ego drives at ``ego_speed`` along lane 0 (or follows ``human``, (8, 3) poses);
     the world frame is the current ego frame, history frames extrapolate the speed backwards."""
     t_pose = np.arange(1, EGO_FUTURE_STEPS + 1) * 0.5
@@ -167,5 +225,8 @@ def straight_clip(ego_speed: float = 10.0, agents: list[AgentSpec] = (), road: R
     def frame(k: int) -> Frame:
         return _frame(k, 0.5 * k, start_time, ego_at(0.5 * k), ego_speed, list(agents), road, human, token)
 
-    return Clip(history=[frame(-k) for k in range(num_history, 0, -1)], current=frame(0),
-                future=[frame(k) for k in range(1, num_future + 1)])
+    return Clip(
+        history=[frame(-k) for k in range(num_history, 0, -1)],
+        current=frame(0),
+        future=[frame(k) for k in range(1, num_future + 1)],
+    )

@@ -14,7 +14,8 @@ import shapely
 
 from ...data.geometry import wrap_angle
 from .comfort import V1_WINDOWS, V2_WINDOWS, comfort_checks, two_frame_comfort
-from .common import DT, NUM_POSES, STATE_DIM, STOPPED_SPEED, StateIndex as S
+from .common import DT, NUM_POSES, STATE_DIM, STOPPED_SPEED
+from .common import StateIndex as S
 from .geometry import CENTER, FRONT_LEFT, FRONT_RIGHT, OccupancyMap, box_coords, ego_coords
 from .reference import Forecast, pdm_closed_reference
 from .scenario import PDMScenario, Tracks
@@ -28,8 +29,10 @@ DDC_HORIZON, DDC_COMPLIANCE, DDC_VIOLATION = 10, 2.0, 6.0  # steps, m, m
 LK_DEVIATION, LK_STEPS = 0.5, 20  # m, consecutive steps (2 s)
 AHEAD, BEHIND = np.deg2rad(30.0), np.deg2rad(150.0)
 MULTIPLIERS = {"v1": ("nc", "dac"), "v2": ("nc", "dac", "ddc", "tlc")}
-WEIGHTS = {"v1": {"ep": 5.0, "ttc": 5.0, "comfort": 2.0},
-           "v2": {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0}}
+WEIGHTS = {
+    "v1": {"ep": 5.0, "ttc": 5.0, "comfort": 2.0},
+    "v2": {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0},
+}
 HUMAN_FILTERED = ("nc", "dac", "ddc", "tlc", "ttc", "ep", "lk", "hc")  # EC is injected after the filter
 
 
@@ -77,8 +80,13 @@ class _Objects:
 class World:
     """Static map layers and per-step object occupancy of one scene."""
 
-    def __init__(self, scenario: PDMScenario, tracks: Tracks, collided: frozenset[str] = frozenset(),
-                 red_light_active: np.ndarray | None = None):
+    def __init__(
+        self,
+        scenario: PDMScenario,
+        tracks: Tracks,
+        collided: frozenset[str] = frozenset(),
+        red_light_active: np.ndarray | None = None,
+    ):
         layer = scenario.polygons.get
         self.collided = collided  # PDMObservation.collided_track_ids: ignored by NC and TTC from the start
         self.lanes = _polygon_map([*layer("lane", []), *layer("lane_connector", [])])
@@ -99,8 +107,12 @@ class World:
         cols = np.flatnonzero(np.isfinite(tracks.boxes[t, :, 0]))
         x, y, yaw, length, width = tracks.boxes[t, cols].T
         polys = shapely.polygons(box_coords(x, y, yaw, length, width))
-        return _Objects(OccupancyMap([tracks.tokens[c] for c in cols], polys), np.stack([x, y], -1),
-                        first_speed[cols], tracks.is_agent[cols])
+        return _Objects(
+            OccupancyMap([tracks.tokens[c] for c in cols], polys),
+            np.stack([x, y], -1),
+            first_speed[cols],
+            tracks.is_agent[cols],
+        )
 
 
 def _polygon_map(polygons: list[np.ndarray]) -> OccupancyMap:
@@ -121,7 +133,7 @@ class _Ego:
     rear_axle_in_intersection: np.ndarray
 
     @classmethod
-    def build(cls, states: np.ndarray, world: World) -> "_Ego":
+    def build(cls, states: np.ndarray, world: World) -> _Ego:
         coords = ego_coords(states)
         n, t = coords.shape[:2]
         lanes = world.lanes.points_in(coords.reshape(-1, 2)).reshape(n, t, 5, -1)[:, :, :4]  # (N, T, 4, P)
@@ -129,12 +141,15 @@ class _Ego:
         centre = coords[:, :, CENTER].reshape(-1, 2)
         rear_axle = states[..., :2].reshape(-1, 2)
         return cls(
-            states=states, coords=coords, polygons=shapely.polygons(coords[:, :, :4]),
+            states=states,
+            coords=coords,
+            polygons=shapely.polygons(coords[:, :, :4]),
             multiple_lanes=(lanes.any(2).sum(-1) > 1) & ~lanes.all(2).any(-1),
             non_drivable=~drivable.any(-1).all(-1),
             oncoming=~world.route.points_in(centre).any(-1).reshape(n, t),
             centre_in_intersection=world.intersections.points_in(centre).any(-1).reshape(n, t),
-            rear_axle_in_intersection=world.intersections.points_in(rear_axle).any(-1).reshape(n, t))
+            rear_axle_in_intersection=world.intersections.points_in(rear_axle).any(-1).reshape(n, t),
+        )
 
     @property
     def speed(self) -> np.ndarray:
@@ -158,7 +173,8 @@ def _no_at_fault_collision(ego: _Ego, world: World) -> tuple[np.ndarray, list[se
                 continue
             kind = _collision_type(ego, i, t, obj, j)
             at_fault = kind in ("active_front", "stopped_track") or (
-                kind == "active_lateral" and (ego.multiple_lanes[i, t] or ego.non_drivable[i, t]))
+                kind == "active_lateral" and (ego.multiple_lanes[i, t] or ego.non_drivable[i, t])
+            )
             if at_fault:
                 score[i] = min(score[i], 0.0 if obj.is_agent[j] else 0.5)
             else:
@@ -211,7 +227,7 @@ def _driving_direction(ego: _Ego, version: str) -> np.ndarray:
     step = np.concatenate([np.zeros((len(centre), 1)), np.linalg.norm(np.diff(centre, axis=1), axis=-1)], 1)
     against = ego.oncoming & ~ego.centre_in_intersection if version == "v2" else ego.oncoming
     cum = np.cumsum(np.where(against, step, 0.0), 1)
-    lagged = np.concatenate([np.zeros((len(cum), DDC_HORIZON + 1)), cum[:, :-DDC_HORIZON - 1]], 1)
+    lagged = np.concatenate([np.zeros((len(cum), DDC_HORIZON + 1)), cum[:, : -DDC_HORIZON - 1]], 1)
     worst = (cum - lagged).max(1)  # sums over [t - horizon, t]
     return np.where(worst < DDC_COMPLIANCE, 1.0, np.where(worst < DDC_VIOLATION, 0.5, 0.0))
 
@@ -258,14 +274,20 @@ def _comfort(states: np.ndarray, version: str, history: np.ndarray | None) -> np
     return comfort_checks(full, V2_WINDOWS).all(-1).astype(float)
 
 
-def score_proposals(states: np.ndarray, world: World, version: str, history: np.ndarray | None = None
-                    ) -> dict[str, np.ndarray]:
+def score_proposals(
+    states: np.ndarray, world: World, version: str, history: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """Score (N, 41, 11) simulated proposals jointly (EP is normalised by the best of them) -> columns (N,)."""
     ego = _Ego.build(states, world)
     nc, _ = _no_at_fault_collision(ego, world)
     ttc_steps = states.shape[1] if version == "v1" else states.shape[1] - int(TTC_OFFSETS[-1])
-    cols = {"nc": nc, "dac": (~ego.non_drivable.any(1)).astype(float), "ddc": _driving_direction(ego, version),
-            "ttc": _time_to_collision(ego, world, ttc_steps), "progress": _progress(ego, world)}
+    cols = {
+        "nc": nc,
+        "dac": (~ego.non_drivable.any(1)).astype(float),
+        "ddc": _driving_direction(ego, version),
+        "ttc": _time_to_collision(ego, world, ttc_steps),
+        "progress": _progress(ego, world),
+    }
     if version == "v1":
         cols["comfort"] = _comfort(states, version, None)
     else:
@@ -304,8 +326,9 @@ class PDMScorer:
         self.version, self.human_filter = version, human_filter
         self.steps = NUM_POSES + 1
 
-    def score(self, scenario: PDMScenario, trajectory: np.ndarray,
-              previous: tuple[PDMScenario, np.ndarray] | None = None) -> PDMResult:
+    def score(
+        self, scenario: PDMScenario, trajectory: np.ndarray, previous: tuple[PDMScenario, np.ndarray] | None = None
+    ) -> PDMResult:
         """Score an (8, 3) trajectory; ``previous`` = (scenario, trajectory) of the frame 0.5 s earlier (v2 EC)."""
         tracks = scenario.tracks if self.version == "v1" else _log_replay(scenario.tracks, self.steps)
         world = World(scenario, tracks)
@@ -343,8 +366,9 @@ class PDMScorer:
                 cols[k] = 1.0
 
     @staticmethod
-    def _two_frame(current: np.ndarray, previous: tuple[PDMScenario, np.ndarray] | None,
-                   scenario: PDMScenario) -> float:
+    def _two_frame(
+        current: np.ndarray, previous: tuple[PDMScenario, np.ndarray] | None, scenario: PDMScenario
+    ) -> float:
         if previous is None:
             return float("nan")
         prev_scenario, prev_trajectory = previous
@@ -361,8 +385,14 @@ def _log_replay(tracks: Tracks, steps: int) -> Tracks:
     overlapping = now[shapely.intersects(shapely.polygons(box_coords(*tracks.boxes[0, now].T)), ego)]
     keep = np.setdiff1d(np.arange(len(tracks.tokens)), overlapping)
     labels = None if tracks.labels is None else tracks.labels[keep]
-    return Tracks([tracks.tokens[k] for k in keep], tracks.boxes[:steps, keep], tracks.speed[:steps, keep],
-                  tracks.is_agent[keep], None if tracks.reversing is None else tracks.reversing[keep], labels)
+    return Tracks(
+        [tracks.tokens[k] for k in keep],
+        tracks.boxes[:steps, keep],
+        tracks.speed[:steps, keep],
+        tracks.is_agent[keep],
+        None if tracks.reversing is None else tracks.reversing[keep],
+        labels,
+    )
 
 
 def _score_item(args: tuple) -> PDMResult:
@@ -377,8 +407,7 @@ def resolve_workers(workers: int) -> int:
     return workers or os.cpu_count() or 1
 
 
-def score_many(items: list[tuple], version: str = "v1", workers: int = 1, human_filter: bool = True
-               ) -> list[PDMResult]:
+def score_many(items: list[tuple], version: str = "v1", workers: int = 1, human_filter: bool = True) -> list[PDMResult]:
     """Score (scenario, trajectory[, previous]) items, in parallel processes when workers > 1 (0: every core)."""
     jobs = [(version, human_filter, item) for item in items]
     workers = min(resolve_workers(workers), max(len(jobs), 1))
@@ -397,5 +426,13 @@ def mean_scores(results: list[PDMResult]) -> dict[str, float]:
     return {k: float(v[~np.isnan(v)].mean()) if (~np.isnan(v)).any() else float("nan") for k, v in columns.items()}
 
 
-__all__ = ["PDMResult", "PDMScorer", "World", "score_proposals", "combine", "resolve_workers", "score_many",
-           "mean_scores"]
+__all__ = [
+    "PDMResult",
+    "PDMScorer",
+    "World",
+    "score_proposals",
+    "combine",
+    "resolve_workers",
+    "score_many",
+    "mean_scores",
+]

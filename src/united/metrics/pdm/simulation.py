@@ -6,13 +6,15 @@ from __future__ import annotations
 import numpy as np
 
 from ...data.geometry import wrap_angle
-from .common import DT, NUM_POSES, POSE_DT, STATE_DIM, WHEEL_BASE, StateIndex as S
+from .common import DT, NUM_POSES, POSE_DT, STATE_DIM, WHEEL_BASE
+from .common import StateIndex as S
 
 INITIAL_CURVATURE_PENALTY = 1e-10
 
 
-def interpolate_trajectory(poses: np.ndarray, start: np.ndarray, num_poses: int = NUM_POSES,
-                           pose_dt: float = POSE_DT) -> np.ndarray:
+def interpolate_trajectory(
+    poses: np.ndarray, start: np.ndarray, num_poses: int = NUM_POSES, pose_dt: float = POSE_DT
+) -> np.ndarray:
     """(K, 3) poses at pose_dt.. after the (11,) start state -> (num_poses + 1, 11) states at DT
     (linear in x, y and unwrapped heading; velocities and accelerations left 0 as the tracker ignores them)."""
     poses = np.asarray(poses, np.float64)
@@ -43,14 +45,15 @@ def _integrate(initial: np.ndarray, derivatives: np.ndarray) -> np.ndarray:
     return initial[:, None] + np.concatenate([np.zeros_like(initial)[:, None], np.cumsum(derivatives * DT, -1)], -1)
 
 
-def fit_velocity_curvature(poses: np.ndarray, jerk_penalty: float = 1e-4, curvature_rate_penalty: float = 1e-2
-                           ) -> tuple[np.ndarray, np.ndarray]:
+def fit_velocity_curvature(
+    poses: np.ndarray, jerk_penalty: float = 1e-4, curvature_rate_penalty: float = 1e-2
+) -> tuple[np.ndarray, np.ndarray]:
     """(B, N, 3) poses -> velocity and curvature profiles (B, N-1) by regularised least squares."""
     disp = np.diff(poses[..., :2], axis=1)  # (B, L, 2)
     heading = poses[:, :-1, 2]  # (B, L)
     b, length = heading.shape
     # velocity: disp_k = DT * (v0 + DT * sum_{j<k} a_j) * (cos, sin)(heading_k)
-    lower = np.tril(np.ones((length, length)), -1)[:, :length - 1]  # (L, L-1): a_j contributes to k > j
+    lower = np.tril(np.ones((length, length)), -1)[:, : length - 1]  # (L, L-1): a_j contributes to k > j
     basis = np.concatenate([np.full((length, 1), DT), DT**2 * lower], 1)  # (L, L)
     direction = np.stack([np.cos(heading), np.sin(heading)], -1)  # (B, L, 2)
     a_mat = (direction[..., None] * basis[None, :, None, :]).reshape(b, 2 * length, length)
@@ -77,10 +80,18 @@ def _regularised_lstsq(a: np.ndarray, y: np.ndarray, reg: np.ndarray) -> np.ndar
 class BatchLQRTracker:
     """LQR tracker of a batch of reference trajectories (nuPlan / navsim defaults)."""
 
-    def __init__(self, q_longitudinal: float = 10.0, r_longitudinal: float = 1.0,
-                 q_lateral: tuple[float, float, float] = (1.0, 10.0, 0.0), r_lateral: float = 1.0,
-                 tracking_horizon: int = 10, jerk_penalty: float = 1e-4, curvature_rate_penalty: float = 1e-2,
-                 stopping_gain: float = 0.5, stopping_velocity: float = 0.2):
+    def __init__(
+        self,
+        q_longitudinal: float = 10.0,
+        r_longitudinal: float = 1.0,
+        q_lateral: tuple[float, float, float] = (1.0, 10.0, 0.0),
+        r_lateral: float = 1.0,
+        tracking_horizon: int = 10,
+        jerk_penalty: float = 1e-4,
+        curvature_rate_penalty: float = 1e-2,
+        stopping_gain: float = 0.5,
+        stopping_velocity: float = 0.2,
+    ):
         self.q_lon, self.r_lon = q_longitudinal, r_longitudinal
         self.q_lat, self.r_lat = np.diag(q_lateral), r_lateral
         self.horizon = tracking_horizon
@@ -96,14 +107,23 @@ class BatchLQRTracker:
         """(B, 11) state at iteration t -> (B, 2) acceleration and steering-rate commands."""
         ref = self.reference[:, t]
         dx, dy = state[:, S.X] - ref[:, S.X], state[:, S.Y] - ref[:, S.Y]
-        lateral = np.stack([-dx * np.sin(ref[:, S.HEADING]) + dy * np.cos(ref[:, S.HEADING]),
-                            wrap_angle(state[:, S.HEADING] - ref[:, S.HEADING]), state[:, S.STEERING_ANGLE]], -1)
+        lateral = np.stack(
+            [
+                -dx * np.sin(ref[:, S.HEADING]) + dy * np.cos(ref[:, S.HEADING]),
+                wrap_angle(state[:, S.HEADING] - ref[:, S.HEADING]),
+                state[:, S.STEERING_ANGLE],
+            ],
+            -1,
+        )
         v0 = state[:, S.VELOCITY_X]
         v_ref, kappa = self._reference_profiles(t)
         stop = (v_ref <= self.stopping_velocity) & (v0 <= self.stopping_velocity)
         b_lon = self.horizon * DT
-        accel = np.where(stop, -self.stopping_gain * (v0 - v_ref),
-                         -b_lon * self.q_lon * (v0 - v_ref) / (b_lon**2 * self.q_lon + self.r_lon))
+        accel = np.where(
+            stop,
+            -self.stopping_gain * (v0 - v_ref),
+            -b_lon * self.q_lon * (v0 - v_ref) / (b_lon**2 * self.q_lon + self.r_lon),
+        )
         velocity_profile = v0[:, None] + accel[:, None] * DT * np.ones(self.horizon)  # (B, H), held acceleration
         steer_rate = np.where(stop, 0.0, self._lateral(lateral, velocity_profile, kappa))
         return np.stack([accel, steer_rate], -1)
@@ -111,8 +131,8 @@ class BatchLQRTracker:
     def _reference_profiles(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         n = self.velocity.shape[1]
         ref_idx = min(t + self.horizon, n - 1)
-        kappa = np.repeat(self.curvature[:, ref_idx:ref_idx + 1], self.horizon, 1)  # pad with the last value
-        kappa[:, :ref_idx - t] = self.curvature[:, t:ref_idx]
+        kappa = np.repeat(self.curvature[:, ref_idx : ref_idx + 1], self.horizon, 1)  # pad with the last value
+        kappa[:, : ref_idx - t] = self.curvature[:, t:ref_idx]
         return self.velocity[:, ref_idx], kappa
 
     def _lateral(self, x0: np.ndarray, velocity: np.ndarray, kappa: np.ndarray) -> np.ndarray:

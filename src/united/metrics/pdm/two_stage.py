@@ -119,9 +119,14 @@ def _nanmean(values: list[np.ndarray], n: int) -> np.ndarray:
     return np.where(count > 0, np.nansum(v, 0) / np.maximum(count, 1), np.nan)
 
 
-def two_stage_scores(rows: Mapping[str, Mapping], endpoints: Mapping[str, np.ndarray],
-                     start_points: Mapping[str, np.ndarray], mappings: Iterable[TwoStageMapping],
-                     columns: tuple[str, ...] = COLUMNS, sigma_squared: float = SIGMA_SQUARED) -> dict:
+def two_stage_scores(
+    rows: Mapping[str, Mapping],
+    endpoints: Mapping[str, np.ndarray],
+    start_points: Mapping[str, np.ndarray],
+    mappings: Iterable[TwoStageMapping],
+    columns: tuple[str, ...] = COLUMNS,
+    sigma_squared: float = SIGMA_SQUARED,
+) -> dict:
     """Pseudo closed-loop EPDMS of per-token score rows (``PDMResult`` or dicts with ``columns``).
 
     ``endpoints``: stage-1 token -> global endpoint (``endpoint``); ``start_points``: stage-2 token -> global start
@@ -178,12 +183,27 @@ def two_stage_scores(rows: Mapping[str, Mapping], endpoints: Mapping[str, np.nda
         return {c: float(x) for c, x in zip(columns, v)}
 
     key = columns.index("score") if "score" in columns else 0
-    return {"combined": named(_nanmean(mapping_scores, n)), "stage_one": named(_nanmean(stage_one, n)),
-            "stage_two": named(_nanmean(stage_two, n)), "weights": weights, "n_mappings": len(mappings),
-            "n_mappings_scored": sum(not math.isnan(s[key]) for s in mapping_scores),
-            "missing": sorted(missing), "missing_points": sorted(missing_points),
-            "valid": not missing and not missing_points}
+    return {
+        "combined": named(_nanmean(mapping_scores, n)),
+        "stage_one": named(_nanmean(stage_one, n)),
+        "stage_two": named(_nanmean(stage_two, n)),
+        "weights": weights,
+        "n_mappings": len(mappings),
+        "n_mappings_scored": sum(not math.isnan(s[key]) for s in mapping_scores),
+        "missing": sorted(missing),
+        "missing_points": sorted(missing_points),
+        "valid": not missing and not missing_points,
+    }
 
 
-__all__ = ["SIGMA_SQUARED", "COLUMNS", "TwoStageMapping", "parse_mappings", "endpoint", "start_point",
-           "gaussian_weights", "share_pair_comfort", "two_stage_scores"]
+__all__ = [
+    "SIGMA_SQUARED",
+    "COLUMNS",
+    "TwoStageMapping",
+    "parse_mappings",
+    "endpoint",
+    "start_point",
+    "gaussian_weights",
+    "share_pair_comfort",
+    "two_stage_scores",
+]
