@@ -363,9 +363,6 @@ REAL = {
     "nuscenes table truncated": ("nuscenes", f"{NUSC}/sample.json", truncate, Named(SchemaError, r"sample\.json")),
     "nuscenes splits.json garbled": ("nuscenes", f"{NUSC}/splits.json", garble, Named(SchemaError, r"splits\.json")),
 }
-# JSON errors of the nuScenes tables surface from nuscenes-devkit unnamed (src/united/data/nuscenes.py is the
-# real-format loaders' work): strict, so that the mark goes once the loader names the file
-NOT_YET_NAMED = {"nuscenes table truncated", "nuscenes splits.json garbled"}
 WRITERS = {
     "navsim": (lambda r: navsim_fixture.write_navsim(r, with_map=False), navsim_walk),
     "b2d": (b2d_fixture.write_clip, b2d_walk),
@@ -381,15 +378,7 @@ def real_roots(tmp_path_factory) -> dict[str, Path]:
     return {name: base / name for name in WRITERS}
 
 
-@pytest.mark.parametrize(
-    "case",
-    [
-        pytest.param(c, marks=pytest.mark.xfail(strict=True, reason="unnamed devkit error"))
-        if c in NOT_YET_NAMED
-        else c
-        for c in REAL
-    ],
-)
+@pytest.mark.parametrize("case", REAL)
 def test_real_format_corruption(real_roots, tmp_path, case):
     fmt, relpath, corrupt, expected = REAL[case]
     root = tmp_path / fmt

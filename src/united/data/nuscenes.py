@@ -54,6 +54,14 @@ def _pose(record: dict) -> np.ndarray:
     return rigid(quaternion_to_matrix(record["rotation"]), record["translation"])
 
 
+def _read_json(path: Path):
+    """A nuScenes table or split file; undecodable or truncated content is a DataError naming the file."""
+    try:
+        return json.loads(path.read_bytes().decode("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DataError(f"{path}: not valid JSON ({err})") from None
+
+
 class NuScenesSource(SkippingSource):
     """FrameSource over a nuScenes version folder; ``split`` is an official name (train, val, mini_train ...)
     or a custom split of ``<dataroot>/<version>/splits.json``."""
@@ -76,7 +84,12 @@ class NuScenesSource(SkippingSource):
         if not Path(root, version).is_dir():
             raise DataError(f"{Path(root, version)}: nuScenes version folder not found (options root, version)")
         self.root, self.version, self.bev_range = Path(root), version, tuple(bev_range)
-        self.nusc = NuScenes(version=version, dataroot=str(root), verbose=verbose)
+        try:
+            self.nusc = NuScenes(version=version, dataroot=str(root), verbose=verbose)
+        except (json.JSONDecodeError, UnicodeDecodeError):  # the devkit's error names no table: find it
+            for table in sorted(Path(root, version).glob("*.json")):
+                _read_json(table)
+            raise
         self.skips = SkipCounter(self.name, skip_bad_frames)
         self.images = ImageReader(image_hw, image_cache, decode_device)  # served size, cache, decoder: see its doc
         self._scene_by_name = {s["name"]: s for s in self.nusc.scene}
@@ -91,7 +104,7 @@ class NuScenesSource(SkippingSource):
             names = [n for n in official[split] if n in self._scene_by_name]
         else:
             custom = self.root / self.version / "splits.json"
-            if not custom.is_file() or split not in json.loads(custom.read_text()):
+            if not custom.is_file() or split not in _read_json(custom):
                 raise DataError(f"nuScenes: split '{split}' is neither official nor in {custom}")
             names = get_scenes_of_custom_split(split, self.nusc)
         missing = [n for n in names if n not in self._scene_by_name]
