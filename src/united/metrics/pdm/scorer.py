@@ -1,4 +1,4 @@
-"""PDM score: NAVSIM v1 PDMS and NAVSIM v2 EPDMS (navsim pdm/scoring/pdm_scorer.py, benchmarks.md §1.5-1.7).
+"""PDM score: NAVSIM v1 PDMS and NAVSIM v2 EPDMS (navsim pdm/scoring/pdm_scorer.py).
 
 Pipeline per scene: interpolate the 8 poses to 41 states at 10 Hz, simulate [PDM-Closed reference, agent]
 with the LQR tracker + bicycle model, score both (the reference normalises ego progress), keep the agent."""

@@ -1,5 +1,5 @@
 """PDM simulation at 10 Hz: trajectory interpolation, batch LQR tracker and kinematic bicycle model
-(navsim pdm/simulation/{batch_lqr,batch_kinematic_bicycle,pdm_simulator}.py, constants of benchmarks.md §1.8)."""
+(navsim pdm/simulation/{batch_lqr,batch_kinematic_bicycle,pdm_simulator}.py, with their constants)."""
 
 from __future__ import annotations
 

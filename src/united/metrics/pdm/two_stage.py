@@ -16,7 +16,7 @@ As navsim v2.2 ``run_pdm_score.py`` (``create_scene_aggregators``, ``calculate_i
 * EC (two-frame extended comfort) is computed per (now, prev) pair, original and synthetic, and given to both
   frames of the pair before the scores are formed (``share_pair_comfort``).
 
-The human false-positive filter applies to original scenes only (benchmarks.md §1.7): score synthetic scenes with
+The human false-positive filter applies to original scenes only (navsim main, pdm_score.py): score synthetic scenes with
 ``PDMScorer("v2", human_filter=False)``.
 """
 
