@@ -1,4 +1,5 @@
-"""UniTeD training objective (appendix "Training Objective"; SparseDrive stage-2 weights: projects/configs/sparsedrive_small_stage2.py).
+"""UniTeD training objective (appendix "Training Objective"; SparseDrive stage-2 weights,
+projects/configs/sparsedrive_small_stage2.py).
 
 Every term is summed over decoder blocks and returned on its own (``det/cls`` ...) next to the total ``loss``.
 Choices where the paper is silent: yawness uses a Gaussian focal loss on the binary target
