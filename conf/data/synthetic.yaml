@@ -1,4 +1,4 @@
-# The synthetic multi-view driving world (generated on first use into data/synthetic/<rig>_<size>_s<seed>).
+# The synthetic multi-view driving world (generated on first use into data/synthetic/<rig>_<H>x<W>_n<scenes>_s<seed>).
 _target_: united.data.datamodule.ClipDataModule
 _convert_: all  # plain lists and dicts: checkpoints then load with weights_only=True
 prepare:
@@ -21,7 +21,7 @@ pin_memory: false
 # history frames per clip (the paper experiments use 3; the CPU default 1 to fit 15 minutes)
 n_hist: 1
 n_future: 8
-image_hw: [64, 128]  # CPU size: a step of batch 8 costs here about what batch 4 did at 96x192
+image_hw: [64, 128]  # the CPU size (the paper experiments: 352 x 640)
 # image_hw must be a multiple of it: the backbone's coarsest feature stride (ResNet stage 4 of both presets)
 image_stride: 32
 # map GT range (x_min, x_max, y_min, y_max) in the ego frame, metres: 60 x 30 m as MapTR's roi
