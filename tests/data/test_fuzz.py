@@ -133,17 +133,21 @@ def world(tmp_path_factory) -> Path:
     return root
 
 
-def synthetic_walk(root: Path) -> Callable[[bool], int]:
-    """Index the world and load every frame with its images; returns the number of skipped frames."""
+def walker(make_source: Callable, splits: Callable) -> Callable[[bool], int]:
+    """``walk(skip)``: build the source, load every frame of ``splits(source)`` with its images, return the skips."""
 
     def walk(skip: bool) -> int:
-        source = SyntheticSource(root, skip_bad_frames=skip)
-        for scene in sorted({s for names in source.splits.values() for s in names}):
+        source = make_source(skip)
+        for scene in sorted({s for split in splits(source) for s in source.scenes(split)}):
             for i in range(source.num_frames(scene)):
                 source.load_frame(scene, i)
         return source.skipped
 
     return walk
+
+
+def synthetic_walk(root: Path) -> Callable[[bool], int]:
+    return walker(lambda skip: SyntheticSource(root, skip_bad_frames=skip), lambda source: list(source.splits))
 
 
 SYNTHETIC = {
@@ -268,41 +272,25 @@ def test_generator_failures_leave_no_partial_output(tmp_path, monkeypatch, capsy
 def navsim_walk(root: Path) -> Callable[[bool], int]:
     from united.data.navsim import NavsimSource
 
-    def walk(skip: bool) -> int:
-        source = NavsimSource(str(root), split_logs={"train": "mini"}, skip_bad_frames=skip)
-        for scene in source.scenes("train"):
-            for i in range(source.num_frames(scene)):
-                source.load_frame(scene, i)
-        return source.skipped
-
-    return walk
+    return walker(
+        lambda skip: NavsimSource(str(root), split_logs={"train": "mini"}, skip_bad_frames=skip),
+        lambda source: ["train"],
+    )
 
 
 def b2d_walk(root: Path) -> Callable[[bool], int]:
     from united.data.bench2drive import Bench2DriveSource
 
-    def walk(skip: bool) -> int:
-        source = Bench2DriveSource(str(root), skip_bad_frames=skip)
-        for scene in source.scenes("all"):
-            for i in range(source.num_frames(scene)):
-                source.load_frame(scene, i)
-        return source.skipped
-
-    return walk
+    return walker(lambda skip: Bench2DriveSource(str(root), skip_bad_frames=skip), lambda source: ["all"])
 
 
 def nuscenes_walk(root: Path) -> Callable[[bool], int]:
     from united.data.nuscenes import NuScenesSource
 
-    def walk(skip: bool) -> int:
-        source = NuScenesSource(str(root), version=nuscenes_fixture.VERSION, skip_bad_frames=skip)
-        for split in ("tiny_train", "tiny_val"):
-            for scene in source.scenes(split):
-                for i in range(source.num_frames(scene)):
-                    source.load_frame(scene, i)
-        return source.skipped
-
-    return walk
+    return walker(
+        lambda skip: NuScenesSource(str(root), version=nuscenes_fixture.VERSION, skip_bad_frames=skip),
+        lambda source: ["tiny_train", "tiny_val"],
+    )
 
 
 def edit_pickle(fn: Callable[[list], None]) -> Callable[[Path], None]:
