@@ -31,7 +31,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     try:
         trainer.fit(system, datamodule=datamodule, ckpt_path=resume, weights_only=True)
         if not trainer.fast_dev_run and not any(k.startswith("val/") for k in trainer.callback_metrics):
-            # validation was scheduled after the epoch where trainer.max_time stopped fitting: run it now
+            # the fit ended before its scheduled validation (trainer.max_steps, a user max_time): validate now
             trainer.validate(system, datamodule=datamodule)
         metrics = to_float_dict(trainer.callback_metrics)
         if cfg.get("test") and not trainer.fast_dev_run:

@@ -43,7 +43,7 @@ def test_default_run_writes_metrics_checkpoint_and_baselines(trained_run):
 
 
 def test_validation_scheduled_after_the_last_epoch_still_runs(make_cfg):
-    """The CPU default validates every 3rd epoch; a fit that ends earlier (max_time) must still be validated."""
+    """The CPU default validates every 3rd epoch; a fit that ends before a scheduled validation is still validated."""
     metrics = train(make_cfg("train", ["trainer.check_val_every_n_epoch=2", "baselines=[]", "test=false"]))
     assert 0.0 <= metrics["val/pdms"] <= 1.0 and math.isfinite(metrics["val/openloop/l2_avg_3s"])
 
