@@ -78,7 +78,7 @@ class DrivingSystem(L.LightningModule):
         """Predict carrying the memory bank across consecutive batches (reset per slot at scene_start)."""
         pred = self.net.predict(batch, memory=self.memory)
         self.memory = pred.get("memory")
-        return pred
+        return widen(pred)
 
     def _start_evaluation(self) -> None:
         self.memory = None
@@ -132,3 +132,12 @@ class DrivingSystem(L.LightningModule):
     # ---------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["united_config"] = self.run_config
+
+
+def widen(pred):
+    """The prediction's bf16/fp16 tensors (a mixed-precision run's heads) as fp32 for the metrics, recursively."""
+    if isinstance(pred, torch.Tensor):
+        return pred.float() if pred.dtype in (torch.bfloat16, torch.float16) else pred
+    if isinstance(pred, dict):
+        return {k: widen(v) for k, v in pred.items()}
+    return pred
