@@ -119,7 +119,7 @@ def bilinear_gather(
         idx.view(s * m, n_lvl * 4),
         rows.view(-1, rows.shape[1] // m),
         mode="sum",
-        per_sample_weights=wgt.reshape(s * m, n_lvl * 4),
+        per_sample_weights=wgt.reshape(s * m, n_lvl * 4).to(rows.dtype),  # autocast leaves the table in bf16/fp16
     )
     return out.view(s, rows.shape[1])
 
@@ -227,7 +227,8 @@ class SpatialDeformableAttention(nn.Module):
         cam_logits = views.camera_embedding(self.camera_embed).view(b, v, n_lvl, m)
         sample_w = (point_logits[bi, pi] + cam_logits[bi, vi] - log_z.view(b * n, 1, m)[query_row]).exp()  # (S,L,M)
         gathered = bilinear_gather(views.rows, views.level_shapes, views.level_start, image, sample_loc, sample_w)
-        out = query.new_zeros(b * n, c).index_add_(0, query_row, gathered)  # sum views and keypoints per query
+        # sum views and keypoints per query, in the residual stream's dtype (fp32 under bf16/fp16 autocast)
+        out = query.new_zeros(b * n, c).index_add_(0, query_row, gathered.to(query.dtype))
         return self.dropout(self.output_proj(out.view(b, n, c)))
 
     def point_logits(self, query, keypoints, views) -> tuple[torch.Tensor, torch.Tensor]:
