@@ -54,7 +54,7 @@ def make_items(n: int, seed: int = 0) -> list[tuple]:
             lanes=(0, 1, 2), segment=10.0, intersection=(70.0, 90.0), red_light=(70.0, 90.0) if k % 2 else None
         )
         clip = straight_clip(ego_speed=float(rng.uniform(3, 14)), agents=agents, road=road, token=f"bench{k}")
-        items.append((PDMScenario.from_clip(clip), ConstantVelocityAgent().plan(clip)))
+        items.append((PDMScenario.from_clip(clip), ConstantVelocityAgent().plan(clip.current).trajectory))
     return items
 
 

@@ -1,13 +1,15 @@
 """Where a trained checkpoint loses PDMS on the synthetic val split: three planners from the same network.
 
   as evaluated     anchors noised to t_start, DDIM, ARS, best-scoring candidate
-  clean start      the same, but denoising starts from the clean anchors: how much the start noise costs
+  clean start      the same, but denoising starts from the clean anchors (``predict(start="clean")``): how much the
+                   start noise costs
   oracle selection the candidates as evaluated, but the one nearest the logged trajectory is taken: how much
                    the score head's choice costs
 and, for reference, the nearest clean anchor itself (no network), the logged (x, y) with the heading derived from
-the waypoints as the model's is (what that rule costs a perfect planner), and the baseline planners. The
-roughness column is the mean |second difference| of the waypoints (ego origin first) in metres: the logged
-trajectories are smooth (~0.1 m); jagged denoiser outputs cost comfort and drivable area.
+the waypoints as the model's is (what that rule costs a perfect planner), and the baseline planners. Every row is
+a planner agent scored by ``evaluate_planner``, the path of ``united.eval``. The roughness column is the mean
+|second difference| of the waypoints (ego origin first) in metres: the logged trajectories are smooth (~0.1 m);
+jagged denoiser outputs cost comfort and drivable area.
 
     .venv/bin/python benchmarks/bench_planner.py logs/train/runs/<run>/checkpoints/last.ckpt
 """
@@ -21,45 +23,75 @@ import torch
 
 import united
 from united.agents import build_agent
-from united.evaluation import PDMStream
-from united.metrics.pdm import score_many
+from united.agents.model import ModelPlanner
+from united.closedloop.controller import Plan
+from united.data.schema import Frame
+from united.metrics.pdm.evaluate import evaluate_planner
 from united.model.matching import nearest_anchor
 from united.model.united import yaw_from_waypoints
 from united.runtime import build_datamodule
 
-TERMS = ("score", "nc", "dac", "ttc", "ep", "comfort")
+TERMS = ("pdms", "nc", "dac", "ttc", "ep", "comfort")
 
 
-def nearest(candidates: torch.Tensor, batch: dict) -> torch.Tensor:
-    """(B, N, 8, 2) candidates -> (B, 8, 3) the one nearest the logged plan (the training loss's winner rule)."""
-    best = nearest_anchor(candidates, batch["gt_plan"][..., :2], batch["gt_plan_mask"])
-    return yaw_from_waypoints(candidates[torch.arange(len(candidates)), best])
+def nearest(candidates: torch.Tensor, frame: Frame) -> np.ndarray:
+    """(N, 8, 2) candidates -> (8, 3) the one nearest the frame's logged plan (the training loss's winner rule)."""
+    future = frame.ego_future
+    gt, mask = torch.as_tensor(future.poses[None, :, :2], dtype=candidates.dtype), torch.as_tensor(future.valid[None])
+    best = nearest_anchor(candidates[None], gt, mask)[0]
+    return yaw_from_waypoints(candidates[best]).double().numpy()
 
 
-def model_plans(net, datamodule, variant: str) -> dict[int, np.ndarray]:
-    """sample index -> (8, 3) plan, streaming the val split with a carried memory bank."""
-    init_sample = net.diffusion.init_sample
-    if variant == "clean start":
-        net.diffusion.init_sample = lambda x, generator=None: x
-    plans, memory, g = {}, None, torch.Generator().manual_seed(0)
-    try:
-        for batch in datamodule.val_dataloader():
-            pred = net.predict(batch, memory=memory, generator=g)
-            memory = pred["memory"]
-            traj = nearest(pred["plan"]["candidates"], batch) if variant == "oracle selection" else pred["plan"]["traj"]
-            plans.update(zip(batch["sample_index"].tolist(), traj.double().numpy()))
-    finally:
-        net.diffusion.init_sample = init_sample
-    return plans
+class Recorded:
+    """A planner agent whose plans are kept beside the logged trajectory of their frame, for L2 and roughness."""
+
+    def __init__(self, agent) -> None:
+        self.agent, self.name, self.needs_images = agent, agent.name, agent.needs_images
+        self.pairs: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def reset(self) -> None:
+        self.agent.reset()
+
+    def plan(self, frame: Frame) -> Plan:
+        plan = self.agent.plan(frame)
+        self.pairs.append((plan.trajectory, frame.ego_future.poses))
+        return plan
 
 
-def anchor_plans(net, datamodule) -> dict[int, np.ndarray]:
-    """sample index -> (8, 3) the clean planning anchor nearest the logged plan (no network)."""
-    plans = {}
-    for batch in datamodule.val_dataloader():
-        anchors = net.anchor("plan").expand(len(batch["gt_plan"]), -1, -1, -1)
-        plans.update(zip(batch["sample_index"].tolist(), nearest(anchors, batch).double().numpy()))
-    return plans
+class OracleSelection(ModelPlanner):
+    """The model as evaluated, but of its candidates the one nearest the logged plan."""
+
+    def plan(self, frame: Frame) -> Plan:
+        super().plan(frame)
+        return Plan(nearest(self.outputs["candidates"][0].cpu(), frame))
+
+
+class NearestAnchor:
+    """The clean planning anchor nearest the logged plan (no network)."""
+
+    name, needs_images = "nearest anchor", False
+
+    def __init__(self, net) -> None:
+        self.anchors = net.anchor("plan").detach().cpu()
+
+    def reset(self) -> None:
+        pass
+
+    def plan(self, frame: Frame) -> Plan:
+        return Plan(nearest(self.anchors, frame))
+
+
+class LoggedWaypoints:
+    """The logged (x, y) with the heading the model's rule derives from the waypoints."""
+
+    name, needs_images = "logged waypoints", False
+
+    def reset(self) -> None:
+        pass
+
+    def plan(self, frame: Frame) -> Plan:
+        xy = torch.as_tensor(frame.ego_future.poses[:, :2])
+        return Plan(yaw_from_waypoints(xy).numpy())
 
 
 def roughness(plan: np.ndarray) -> float:
@@ -68,16 +100,13 @@ def roughness(plan: np.ndarray) -> float:
     return float(np.abs(np.diff(xy, n=2, axis=0)).mean())
 
 
-def row(name: str, plans: dict[int, np.ndarray], dataset) -> str:
-    stream = PDMStream()
-    clips = {i: dataset.get_clip(i) for i in sorted(plans)}
-    results = score_many([stream.item(clips[i], plans[i]) for i in clips], "v1")
-    l2 = np.mean(
-        [np.linalg.norm(plans[i][:, :2] - clips[i].current.ego_future.poses[:, :2], axis=-1).mean() for i in clips]
-    )
-    cells = [f"{np.mean([getattr(r, k) for r in results]):.3f}" for k in TERMS]
-    rough = np.mean([roughness(plans[i]) for i in clips])
-    return f"| {name} | " + " | ".join(cells) + f" | {l2:.2f} | {rough:.2f} |"
+def row(name: str, agent, dataset) -> str:
+    torch.manual_seed(0)  # the model's inference noise
+    recorded = Recorded(agent)
+    scores = evaluate_planner(recorded, dataset, version="v1")
+    l2 = np.mean([np.linalg.norm(plan[:, :2] - logged[:, :2], axis=-1).mean() for plan, logged in recorded.pairs])
+    rough = np.mean([roughness(plan) for plan, _ in recorded.pairs])
+    return f"| {name} | " + " | ".join(f"{scores[k]:.3f}" for k in TERMS) + f" | {l2:.2f} | {rough:.2f} |"
 
 
 def main() -> None:
@@ -85,25 +114,19 @@ def main() -> None:
     parser.add_argument("ckpt")
     args = parser.parse_args()
     system, cfg = united.load_checkpoint(args.ckpt)
-    net = system.net.eval()
-    datamodule = build_datamodule(cfg, stage="validate")
-    dataset = datamodule.val_set
+    dataset = build_datamodule(cfg, stage="validate").val_set
+    planners = {
+        "UniTeD, as evaluated": ModelPlanner(system, cfg),
+        "UniTeD, clean start": ModelPlanner(system, cfg, diffusion_start="clean"),
+        "UniTeD, oracle selection": OracleSelection(system, cfg),
+        "nearest clean anchor, no network": NearestAnchor(system.net),
+        "logged (x, y), heading from the waypoints": LoggedWaypoints(),
+        **{name: build_agent(name) for name in ("constant_velocity", "expert")},
+    }
     print(f"{len(dataset)} val clips; NAVSIM v1 PDMS; L2 = mean over the 8 waypoints [m]; roughness [m]\n")
     print("| planner | " + " | ".join(TERMS) + " | L2 | roughness |\n|" + "---|" * (len(TERMS) + 3))
-    with torch.no_grad():
-        for variant in ("as evaluated", "clean start", "oracle selection"):
-            print(row(f"UniTeD, {variant}", model_plans(net, datamodule, variant), dataset), flush=True)
-        print(row("nearest clean anchor, no network", anchor_plans(net, datamodule), dataset), flush=True)
-    baselines = {
-        name: {i: build_agent(name).plan(dataset.get_clip(i)) for i in range(len(dataset))}
-        for name in ("constant_velocity", "expert")
-    }
-    derived = {
-        i: yaw_from_waypoints(torch.as_tensor(p[None, :, :2]))[0].numpy() for i, p in baselines["expert"].items()
-    }
-    print(row("logged (x, y), heading from the waypoints", derived, dataset), flush=True)
-    for name, plans in baselines.items():
-        print(row(name, plans, dataset), flush=True)
+    for name, agent in planners.items():
+        print(row(name, agent, dataset), flush=True)
 
 
 if __name__ == "__main__":

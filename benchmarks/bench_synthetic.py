@@ -42,7 +42,7 @@ def pdms_table(scenes: int, seed: int = 0) -> None:
     print("| planner | PDMS | NC | DAC | TTC | EP | C |\n|---|---|---|---|---|---|---|")
     for name in ("expert", "constant_velocity", "stationary"):
         agent = build_agent(name)
-        m = mean_scores([scorer.score(s, agent.plan(c)) for s, c in zip(scenarios, clips)])
+        m = mean_scores([scorer.score(s, agent.plan(c.current).trajectory) for s, c in zip(scenarios, clips)])
         print(
             f"| {name} | {m['score']:.3f} | {m['nc']:.3f} | {m['dac']:.3f} | {m['ttc']:.3f} | {m['ep']:.3f} | "
             f"{m['comfort']:.3f} |"

@@ -4,12 +4,13 @@ or ``python -m united.eval agent=constant_velocity``. Writes ``metrics.json`` in
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import hydra
 import lightning as L
 from omegaconf import DictConfig
 
-from united.runtime import build_datamodule, build_system, build_trainer, finish_run
+from united.runtime import build_datamodule, build_system, build_trainer, evaluate_baselines, finish_run
 from united.utils.checkpoint import check_compatible, load_weights, read_checkpoint, stored_config
 from united.utils.records import format_table, to_float_dict, write_metrics
 
@@ -21,12 +22,8 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     stage = "validate" if cfg.split == "val" else "test"
     datamodule = build_datamodule(cfg, stage=stage)
     if cfg.get("agent"):
-        from united.evaluation import evaluate_planner
-
-        metrics = {
-            f"{cfg.split}/{k}": v for k, v in evaluate_planner(cfg.agent, datamodule, split=cfg.split, cfg=cfg).items()
-        }
-        name = cfg.agent
+        scores = evaluate_baselines(cfg, datamodule, split=cfg.split, names=[cfg.agent])[cfg.agent]
+        metrics, name = {f"{cfg.split}/{k}": v for k, v in scores.items()}, cfg.agent
     else:
         if not cfg.get("ckpt_path"):
             raise ValueError(
@@ -49,10 +46,18 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     out = write_metrics(cfg.paths.output_dir, metrics)
     print(f"metrics written to {out}")
     if cfg.get("submission") and not cfg.get("agent"):
-        from united.evaluation import write_submission
-
         print(f"submission written to {write_submission(system, cfg)}")
     return metrics
+
+
+def write_submission(system, cfg: DictConfig) -> Path:
+    """NAVSIM leaderboard file (token -> navsim Trajectory) of the model's plans on ``cfg.split``, in the layout of
+    the config's NAVSIM version."""
+    from united.data.navsim import write_navsim_submission
+
+    path = Path(cfg.paths.output_dir) / "submission.pkl"
+    write_navsim_submission(path, system.submission, version=cfg.model.get("pdm_version", "v1"))
+    return path
 
 
 @hydra.main(version_base="1.3", config_path="../../conf", config_name="eval")

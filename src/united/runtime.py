@@ -97,11 +97,20 @@ def build_trainer(cfg: DictConfig, with_callbacks: bool = True) -> L.Trainer:
     return hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
 
-def evaluate_baselines(cfg: DictConfig, datamodule, split: str = "val") -> dict[str, dict[str, float]]:
-    """PDM scores of the baseline planners named in ``cfg.baselines`` on ``split``."""
-    from united.evaluation import evaluate_planner
+def evaluate_baselines(
+    cfg: DictConfig, datamodule, split: str = "val", names: list[str] | None = None
+) -> dict[str, dict[str, float]]:
+    """PDM scores on ``split`` of the baseline planner agents ``names`` (default ``cfg.baselines``), in the model
+    config's NAVSIM version."""
+    from united.agents import build_agent
+    from united.metrics.pdm.evaluate import evaluate_planner
 
-    return {name: evaluate_planner(name, datamodule, split=split, cfg=cfg) for name in cfg.get("baselines") or []}
+    dataset = getattr(datamodule, f"{split}_set")
+    version, workers = cfg.model.get("pdm_version", "v1"), cfg.model.get("score_workers") or 1
+    return {
+        name: evaluate_planner(build_agent(name), dataset, version=version, workers=workers)
+        for name in (cfg.get("baselines") or [] if names is None else names)
+    }
 
 
 def finish_run() -> None:

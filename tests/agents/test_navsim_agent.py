@@ -57,7 +57,9 @@ def test_agent_input_frames_are_the_loaders(log):
 def recorder(planner):
     """Record the batches (and whether a memory came with them) that reach the network."""
     seen, predict = [], planner.net.predict
-    planner.net.predict = lambda batch, memory=None: seen.append((batch, memory is None)) or predict(batch, memory)
+    planner.net.predict = lambda batch, memory=None, **kw: (
+        seen.append((batch, memory is None)) or predict(batch, memory, **kw)
+    )
     return seen
 
 

@@ -1,58 +1,69 @@
-"""Baseline planners with NAVSIM's interface: ``agent.plan(clip) -> (8, 3)`` poses x, y, yaw at 0.5..4 s
-in the current rear-axle frame."""
+"""Baseline planner agents (navsim's ``ConstantVelocityAgent`` and kin): stateless, from the ego state or the log
+of the current frame alone; ``trajectory(frame) -> (8, 3)`` poses x, y, yaw at 0.5..4 s in the rear-axle frame."""
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 
-from united.data.schema import EGO_FUTURE_STEPS, FRAME_DT, Clip
+from united.agents.base import PlannerAgent
+from united.closedloop.controller import Plan
+from united.data.schema import EGO_FUTURE_STEPS, FRAME_DT, Frame
 
 
-class Agent(Protocol):
-    name: str
+class BaselineAgent:
+    """A ``PlannerAgent`` without state or images: subclasses give ``name`` and ``trajectory``."""
 
-    def plan(self, clip: Clip) -> np.ndarray: ...
+    name = ""
+    needs_images = False
+
+    def reset(self) -> None:
+        """Nothing carries from frame to frame."""
+
+    def plan(self, frame: Frame) -> Plan:
+        return Plan(self.trajectory(frame))
+
+    def trajectory(self, frame: Frame) -> np.ndarray:
+        raise NotImplementedError
 
 
-class ExpertAgent:
+class ExpertAgent(BaselineAgent):
     """The logged human trajectory (an upper reference for the metrics)."""
 
     name = "expert"
 
-    def plan(self, clip: Clip) -> np.ndarray:
-        return np.asarray(clip.current.ego_future.poses, np.float64).copy()
+    def trajectory(self, frame: Frame) -> np.ndarray:
+        return np.asarray(frame.ego_future.poses, np.float64).copy()
 
 
-class ConstantVelocityAgent:
+class ConstantVelocityAgent(BaselineAgent):
     """Current speed held along the current heading for 4 s (navsim ConstantVelocityAgent)."""
 
     name = "constant_velocity"
 
-    def plan(self, clip: Clip) -> np.ndarray:
-        speed = float(np.linalg.norm(clip.current.ego.velocity))
+    def trajectory(self, frame: Frame) -> np.ndarray:
+        speed = float(np.linalg.norm(frame.ego.velocity))
         t = np.arange(1, EGO_FUTURE_STEPS + 1) * FRAME_DT
         return np.stack([speed * t, np.zeros_like(t), np.zeros_like(t)], -1)
 
 
-class StationaryAgent:
+class StationaryAgent(BaselineAgent):
     """Stays at the current pose."""
 
     name = "stationary"
 
-    def plan(self, clip: Clip) -> np.ndarray:
+    def trajectory(self, frame: Frame) -> np.ndarray:
         return np.zeros((EGO_FUTURE_STEPS, 3))
 
 
-AGENTS: dict[str, type] = {
+AGENTS: dict[str, type[BaselineAgent]] = {
     "expert": ExpertAgent,
     "constant_velocity": ConstantVelocityAgent,
     "stationary": StationaryAgent,
 }
 
 
-def build_agent(name: str) -> Agent:
+def build_agent(name: str) -> PlannerAgent:
+    """The baseline planner agent ``name`` (a checkpoint's is ``united.agents.model.ModelPlanner``)."""
     if name not in AGENTS:
         raise KeyError(f"unknown agent {name!r}; available: {sorted(AGENTS)}")
     return AGENTS[name]()

@@ -1,6 +1,7 @@
-"""A checkpoint as a streaming planner over schema Frames: one frame in, one plan out, the model's memory
-carried from frame to frame (``UniTeD.predict``). The closed loop, the NAVSIM agent and the CARLA agent all
-call it, so the batch they build is the one ``ClipDataset`` builds for evaluation."""
+"""A checkpoint as a streaming planner agent (``united.agents.PlannerAgent``) over schema Frames: one frame in, one
+plan out, the model's memory carried from frame to frame (``UniTeD.predict``). The PDM evaluation, the closed loop,
+the NAVSIM agent and the CARLA agent all call it, so the batch they build is the one ``ClipDataset`` builds for
+evaluation."""
 
 from __future__ import annotations
 
@@ -61,10 +62,14 @@ def frame_batch(frame: Frame, image_hw: tuple[int, int], scene_start: bool) -> d
 
 
 class ModelPlanner:
-    """``plan(frame) -> Plan`` of a trained system (``united.load_checkpoint``); ``reset()`` starts a new stream."""
+    """``plan(frame) -> Plan`` of a trained system (``united.load_checkpoint``); ``reset()`` starts a new stream.
+    ``diffusion_start``: ``UniTeD.predict``'s ``start``, "noisy" (the paper's inference) or "clean"."""
 
-    def __init__(self, system: torch.nn.Module, cfg, device: str = "cpu") -> None:
+    name, needs_images = "UniTeD", True
+
+    def __init__(self, system: torch.nn.Module, cfg, device: str = "cpu", diffusion_start: str = "noisy") -> None:
         self.net = system.net.to(device).eval()
+        self.diffusion_start = diffusion_start
         self.device = torch.device(device)
         self.image_hw = tuple(cfg.data.image_hw)
         self.cfg = cfg
@@ -83,13 +88,14 @@ class ModelPlanner:
         return "path" in self.net.plan_tasks
 
     def reset(self) -> None:
-        self.memory, self.start = None, True
+        self.memory, self.start, self.outputs = None, True, None
 
     @torch.no_grad()
     def plan(self, frame: Frame) -> Plan:
         batch = frame_batch(frame, self.image_hw, self.start)
         batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        pred = self.net.predict(batch, memory=self.memory)
+        pred = self.net.predict(batch, memory=self.memory, start=self.diffusion_start)
         self.memory, self.start = pred["memory"], False
+        self.outputs = pred["plan"]  # every candidate and its score, for closed-loop diagnosis
         out = {k: v[0].double().cpu().numpy() for k, v in pred["plan"].items() if k in ("traj", "path", "speed")}
         return Plan(out["traj"], out.get("path"), out.get("speed"))

@@ -7,7 +7,7 @@ from typing import Protocol
 
 from united.agents import build_agent
 from united.closedloop.controller import Plan
-from united.data.schema import Clip, Frame
+from united.data.schema import Frame
 
 
 class Driver(Protocol):
@@ -30,7 +30,7 @@ class ExpertDriver:
 
 
 class BaselineDriver:
-    """An open-loop baseline planner of ``united.agents`` (its 8 x 3 trajectory), followed by the controller."""
+    """An open-loop baseline planner agent of ``united.agents`` (its 8 x 3 trajectory), followed by the controller."""
 
     needs_images = False
 
@@ -41,7 +41,7 @@ class BaselineDriver:
         pass
 
     def act(self, frame: Frame) -> Plan:
-        return Plan(self.planner.plan(Clip(history=[], current=frame)))
+        return self.planner.plan(frame)
 
 
 class ModelDriver:

@@ -15,6 +15,7 @@ import torch
 from torch import Tensor, nn
 
 BETA_SCHEDULES = ("scaled_linear", "linear")
+START_MODES = ("noisy", "clean")
 
 
 def make_betas(num_train_timesteps: int, beta_start: float, beta_end: float, schedule: str) -> Tensor:
@@ -120,7 +121,12 @@ class TruncatedDiffusion(nn.Module):
         # DDIM Eq. (12) with sigma_t = 0: x_{t'} = sqrt(abar_t') x0 + sqrt(1 - abar_t') eps; at t' < 0 abar = 1 -> x0
         return abar_prev.sqrt() * x0_pred + (1.0 - abar_prev).sqrt() * eps_pred
 
-    def init_sample(self, prior: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """Truncated start of inference: the normalised anchor prior noised to ``infer_start`` (Eq. (1))."""
+    def init_sample(self, prior: Tensor, generator: torch.Generator | None = None, start: str = "noisy") -> Tensor:
+        """Truncated start of inference: the normalised anchor prior noised to ``infer_start`` (Eq. (1)), or with
+        ``start="clean"`` the prior itself (what the start noise costs, benchmarks/bench_planner.py)."""
+        if start not in START_MODES:
+            raise ValueError(f"start={start!r} is not supported; choose one of {START_MODES}")
+        if start == "clean":
+            return prior
         noise = torch.randn(prior.shape, generator=generator, device=prior.device, dtype=prior.dtype)
         return self.add_noise(prior, noise, self.infer_start)

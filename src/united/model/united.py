@@ -351,8 +351,16 @@ class UniTeD(nn.Module):
         return [(t, self.diffusion.prev_timestep(t)) for t in self.diffusion.timesteps]
 
     @torch.no_grad()
-    def predict(self, batch: dict, memory: MemoryBank | None = None, generator: torch.Generator | None = None) -> dict:
-        """Streaming inference on the current frame with Anchor Refresh; memory is carried and reset at scene start."""
+    def predict(
+        self,
+        batch: dict,
+        memory: MemoryBank | None = None,
+        generator: torch.Generator | None = None,
+        start: str = "noisy",
+    ) -> dict:
+        """Streaming inference on the current frame with Anchor Refresh; memory is carried and reset at scene start.
+        ``start``: "noisy" (anchors noised to the truncated start, the paper's inference) or "clean" (the anchors
+        themselves)."""
         bank = memory if memory is not None else self.new_memory()
         bank.reset(batch["scene_start"])
         img = batch["img"]
@@ -361,7 +369,7 @@ class UniTeD(nn.Module):
         readout = bank.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
         priors = {k: self.prior(k) for k in self.tasks}
         x = {
-            k: self.diffusion.init_sample(p.expand(B, *p.shape), generator).clamp(-1, 1)
+            k: self.diffusion.init_sample(p.expand(B, *p.shape), generator, start).clamp(-1, 1)
             if self.diffused(k)
             else p.expand(B, *p.shape)
             for k, p in priors.items()

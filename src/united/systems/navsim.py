@@ -6,9 +6,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from united.evaluation import PDMStream, split_dataset
 from united.metrics.collection import DetectionMAP, MapAP, MotionMetric, OpenLoopPlanning
-from united.metrics.pdm import score_many
+from united.metrics.pdm.evaluate import PlanScorer
 from united.metrics.pdm.metric import PDMSMetric
 from united.systems.base import DrivingSystem
 
@@ -20,10 +19,11 @@ class NavsimSystem(DrivingSystem):
         self.pdm_version = pdm_version
         self.score_workers = score_workers
         super().__init__(*args, **kwargs)
-        self.pdm_stream = PDMStream()
+        self.on_evaluation_start()
 
     def on_evaluation_start(self) -> None:
-        self.pdm_stream = PDMStream()
+        # the scorer of united.eval's planner agents (metrics.pdm.evaluate), fed this pass's batch predictions
+        self.plan_scorer = PlanScorer(self.pdm_version, self.score_workers)
 
     def build_metrics(self) -> nn.ModuleDict:
         return nn.ModuleDict(
@@ -39,12 +39,9 @@ class NavsimSystem(DrivingSystem):
     def update_metrics(self, metrics: nn.ModuleDict, batch: dict, pred: dict, stage: str) -> None:
         trajectories = pred["plan"]["traj"].detach().cpu().double().numpy()  # (B, 8, 3)
         self.record_plans(batch["token"], trajectories)
-        dataset = split_dataset(self.trainer.datamodule, "val" if stage == "val" else "test")
-        items = [
-            self.pdm_stream.item(dataset.get_clip(int(i)), traj)
-            for i, traj in zip(batch["sample_index"].tolist(), trajectories)
-        ]
-        metrics["pdm"].update(batch["token"], score_many(items, self.pdm_version, workers=self.score_workers))
+        dataset = getattr(self.trainer.datamodule, f"{stage}_set")
+        clips = [dataset.get_clip(i) for i in batch["sample_index"].tolist()]
+        metrics["pdm"].update(batch["token"], self.plan_scorer.score(clips, trajectories))
         update_perception(metrics, batch, pred)
         metrics["openloop"].update(pred["plan"]["traj"][:, :6], batch)
 
