@@ -14,6 +14,7 @@ defaults:
   - paths: default
   - hydra: default
   - optional local: default
+  - ablation: null
 
 task_name: eval
 tags: [dev]

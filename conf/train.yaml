@@ -18,6 +18,8 @@ defaults:
   - hydra: default
   - optional local: default
   - debug: null
+  - hparams_search: null
+  - ablation: null
 
 task_name: train
 tags: [dev]

@@ -1,4 +1,6 @@
-"""A Hydra callback that tabulates every run of a multirun: ``summary.csv`` and ``summary.md`` in the sweep dir.
+"""A Hydra callback that tabulates every run of a multirun: ``summary.csv`` and ``summary.md`` in the sweep dir,
+and for an ablation sweep (``ablation=table4`` ...) ``ablation.md``: mean ± std over the replicas of each row
+(seeds, or the checkpoints an inference sweep evaluates) with the paper's number beside each mean.
 
 Each job writes ``metrics.json`` (final metrics) into its own output directory; this callback reads them
 after the sweep, so the ablation tables of the paper come out of one ``-m`` command."""
@@ -8,11 +10,12 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
@@ -24,9 +27,9 @@ def _overrides(job_dir: Path) -> dict[str, str]:
     return dict(p.split("=", 1) for p in pairs if "=" in p)
 
 
-def collect_runs(sweep_dir: Path) -> list[dict[str, Any]]:
+def collect_runs(sweep_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
     """One row per job: the overrides that vary across the sweep, then its final metrics (a job without
-    metrics.json is reported as failed, never dropped)."""
+    metrics.json is reported as failed, never dropped); and the names of those overrides."""
     jobs = sorted((p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
     overrides = [_overrides(job) for job in jobs]
     keys = sorted({k for o in overrides for k in o})
@@ -40,7 +43,7 @@ def collect_runs(sweep_dir: Path) -> list[dict[str, Any]]:
         else:
             row["status"] = "failed (no metrics.json)"
         rows.append(row)
-    return rows
+    return rows, swept
 
 
 def write_summary(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[Path, Path]:
@@ -62,11 +65,57 @@ def write_summary(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[Path, Pa
     return csv_path, md_path
 
 
+# Replicas of one ablation row: training seeds, or the checkpoints an inference-only sweep evaluates.
+REPLICA_KEYS = ("seed", "ckpt_path")
+# NAVSIM v1 terms (the paper reports percent) and the perception metrics of the jointly decoded tasks
+ABLATION_METRICS = ("pdms", "nc", "dac", "ttc", "ep", "comfort", "det/mAP", "map/mAP")
+PERCENT = {"pdms", "nc", "dac", "ttc", "ep", "comfort"}
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (n - 1; 0 for a single value)."""
+    mean = sum(values) / len(values)
+    var = sum((v - mean) ** 2 for v in values) / (len(values) - 1) if len(values) > 1 else 0.0
+    return mean, math.sqrt(var)
+
+
+def ablation_table(rows: list[dict[str, Any]], swept: list[str], ablation: dict[str, Any]) -> str:
+    """Markdown: one line per setting of the swept options other than the replica keys, each metric as
+    mean ± std over its replicas (NAVSIM terms in percent, as the paper), then the paper's value for the row named
+    by ``ablation.key``. Failed jobs are counted in the row, never dropped silently."""
+    split, key, paper = ablation["split"], ablation["key"], ablation.get("paper") or {}
+    swept = [k for k in swept if k not in REPLICA_KEYS]
+    settings: dict[tuple, list[dict[str, Any]]] = {}
+    for row in rows:
+        settings.setdefault(tuple(row.get(k) for k in swept), []).append(row)
+    metrics = [m for m in ABLATION_METRICS if any(f"{split}/{m}" in r for r in rows)]
+    head = [*swept, "n", *metrics, *(f"paper {m}" for m in metrics if m in PERCENT)]
+    lines = [f"### {ablation['name']} ({split} split, mean ± std over replicas)", ""]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for setting, group in settings.items():
+        done = [r for r in group if "status" not in r]
+        cells = [str(v) for v in setting] + [
+            f"{len(done)}" + (f" ({len(group) - len(done)} failed)" if len(done) < len(group) else "")
+        ]
+        for m in metrics:
+            values = [float(r[f"{split}/{m}"]) * (100 if m in PERCENT else 1) for r in done if f"{split}/{m}" in r]
+            cells.append("{:.2f} ± {:.2f}".format(*mean_std(values)) if values else "")
+        reference = paper.get(str(dict(zip(swept, setting)).get(key)), {})
+        cells += [f"{reference[m]}" if m in reference else "" for m in metrics if m in PERCENT]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 class SweepSummary(Callback):
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
         if not sweep_dir.exists():
             return
-        csv_path, md_path = write_summary(sweep_dir, collect_runs(sweep_dir))
+        rows, swept = collect_runs(sweep_dir)
+        csv_path, md_path = write_summary(sweep_dir, rows)
         log.info("Sweep summary: %s and %s", md_path, csv_path)
         print(f"Sweep summary written to {md_path}")
+        if rows and config.get("ablation"):
+            table = sweep_dir / "ablation.md"
+            table.write_text(ablation_table(rows, swept, OmegaConf.to_container(config.ablation, resolve=True)))
+            print(f"Ablation table written to {table}")

@@ -1,0 +1,89 @@
+"""The paper's ablation tables as sweeps (``conf/ablation``): each preset composes and names the paper's rows
+it sweeps, replicas (seeds / checkpoints) are averaged with their spread, and a real inference sweep writes the
+table through Hydra's callback."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+from tests.conftest import CONF, ROOT, tiny_overrides
+from united.utils.sweep_summary import ablation_table, collect_runs
+
+PRESETS = sorted(p.stem for p in (CONF / "ablation").glob("*.yaml"))
+INFERENCE_ONLY = {"table6", "table_s3", "table_s4"}  # evaluated on trained checkpoints with united.eval
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_preset_sweeps_the_rows_it_compares_with_the_paper(preset):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
+        cfg = compose("eval" if preset in INFERENCE_ONLY else "train", [f"ablation={preset}"], return_hydra_config=True)
+    params = {k: str(v).split(",") for k, v in cfg.hydra.sweeper.params.items()}
+    key = cfg.ablation.key
+    assert key in params, f"{preset}: ablation.key {key} is not swept"
+    assert set(cfg.ablation.paper) <= set(params[key]), f"{preset}: paper rows that the sweep never runs"
+    if key == "paradigm":
+        assert all((CONF / "paradigm" / f"{name}.yaml").exists() for name in params[key])
+    if preset not in INFERENCE_ONLY:
+        assert len(params["seed"]) >= 2 and cfg.ablation.split == "test"
+    GlobalHydra.instance().clear()
+
+
+def fake_sweep(tmp_path: Path, jobs: list[tuple[dict[str, str], dict[str, float] | None]]) -> Path:
+    for i, (overrides, metrics) in enumerate(jobs):
+        job = tmp_path / str(i)
+        (job / ".hydra").mkdir(parents=True)
+        (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"{k}={v}" for k, v in overrides.items()]))
+        if metrics is not None:
+            (job / "metrics.json").write_text(json.dumps(metrics))
+    return tmp_path
+
+
+def test_replicas_are_averaged_with_their_spread_and_failures_counted(tmp_path):
+    sweep = fake_sweep(
+        tmp_path,
+        [
+            ({"paradigm": "t4_id0", "seed": "0"}, {"test/pdms": 0.80, "test/det/mAP": 0.1}),
+            ({"paradigm": "t4_id0", "seed": "1"}, {"test/pdms": 0.90, "test/det/mAP": 0.3}),
+            ({"paradigm": "unitd", "seed": "0"}, {"test/pdms": 0.70, "test/det/mAP": 0.5}),
+            ({"paradigm": "unitd", "seed": "1"}, None),  # a job that died before writing metrics.json
+        ],
+    )
+    rows, swept = collect_runs(sweep)
+    table = ablation_table(
+        rows, swept, {"name": "T", "split": "test", "key": "paradigm", "paper": {"unitd": {"pdms": 90.2}}}
+    )
+    lines = [line for line in table.splitlines() if line.startswith("| t4_id0") or line.startswith("| unitd")]
+    assert lines[0] == "| t4_id0 | 2 | 85.00 ± 7.07 | 0.20 ± 0.14 |  |"
+    assert lines[1] == "| unitd | 1 (1 failed) | 70.00 ± 0.00 | 0.50 ± 0.00 | 90.2 |"
+    assert "seed" not in table.splitlines()[2]  # replicas are averaged, not columns
+
+
+def test_inference_sweep_on_a_checkpoint_writes_the_table(trained_run, tiny_world, tmp_path):
+    cfg, _ = trained_run
+    ckpt = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    sweep = tmp_path / "s3"
+    args = ["-m", "ablation=table_s3", f"ckpt_path={ckpt}", "diffusion.inference_steps=1,2", "split=val"]
+    args += [f"hydra.sweep.dir={sweep}", *tiny_overrides(tiny_world, tmp_path)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "united.eval", *args],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    table = (sweep / "ablation.md").read_text()
+    pdms = [json.loads((sweep / str(j) / "metrics.json").read_text())["val/pdms"] for j in (0, 1)]
+    assert f"| 1 | 1 | {100 * pdms[0]:.2f} ± 0.00 |" in table and table.rstrip().endswith("|")
+    assert "89.57" in table and "90.23" in table  # the paper's PDMS for 1 and 2 steps beside ours
