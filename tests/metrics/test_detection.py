@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-from nusc_fixture import build_samples, ego_frame_gt, noisy_boxes, write_nuscenes, write_results
 
+from tests.fixtures.nuscenes_fixture import build_samples, ego_frame_gt, noisy_boxes, write_boxes, write_results
 from united.data.schema import AGENT_CLASSES
 from united.metrics.detection import ATTRIBUTES, BoxSet, nuscenes_detection, predicted_attributes
 
@@ -18,7 +18,7 @@ def test_equals_devkit_detection_eval(tmp_path):
     from nuscenes.eval.detection.evaluate import DetectionEval
 
     samples = build_samples(seed=0)
-    write_nuscenes(tmp_path, samples)
+    write_boxes(tmp_path, samples)
     gts = ego_frame_gt(samples)
     preds = noisy_boxes(gts, seed=0)
     write_results(tmp_path / "results.json", samples, preds)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-from nusc_fixture import build_samples, ego_frame_gt, noisy_boxes, write_nuscenes, write_results
 
+from tests.fixtures.nuscenes_fixture import build_samples, ego_frame_gt, noisy_boxes, write_boxes, write_results
 from united.data.schema import AGENT_CLASSES
 from united.metrics.detection import BoxSet
 from united.metrics.tracking import CenterPointTracker, TrackFrame, nuscenes_tracking
@@ -28,7 +28,7 @@ def test_equals_devkit_tracking_eval(tmp_path):
     from nuscenes.eval.tracking.evaluate import TrackingEval
 
     samples = build_samples(seed=3, labels=[0, 0, 0, 5, 5, 5, 1, 7])
-    write_nuscenes(tmp_path, samples)
+    write_boxes(tmp_path, samples)
     gts = ego_frame_gt(samples)
     dets = noisy_boxes(
         gts,
