@@ -1,8 +1,11 @@
 """Closed-loop baselines on the synthetic world's routes, side by side in one run: the privileged expert,
 constant velocity, stationary and (given a path) a checkpoint, with Bench2Drive's DS / SR, route completion,
-infraction penalty, infraction counts and the wall time per route.
+infraction penalty, infraction counts and the wall time per route. ``--ablations`` adds a column of the checkpoint per
+diagnosis of what it is fed (``DriveSettings``): ego status zeroed / without acceleration / the logged expert's,
+or the memory reset at every frame.
 
     .venv/bin/python benchmarks/bench_closed_loop.py [CKPT] [--routes 12] [--length 200] [--split val] [--workers 2]
+        [--ablations zero,no_acceleration,expert,reset_memory]
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import argparse
 import time
 
 from united.closedloop.routes import synthetic_routes
-from united.closedloop.runner import DriveSettings, drive_routes, summary
+from united.closedloop.runner import EGO_STATUS, DriveSettings, drive_routes, summary
 from united.utils.records import format_table
 
 SHOWN = (
@@ -28,6 +31,7 @@ SHOWN = (
     "infractions/vehicle_blocked",
     "infractions/route_timeout",
 )
+ABLATIONS = {**{mode: {"ego_status": mode} for mode in EGO_STATUS[1:]}, "reset_memory": {"reset_memory": True}}
 
 
 def main() -> None:
@@ -37,12 +41,17 @@ def main() -> None:
     p.add_argument("--length", type=float, default=200.0, help="route length (m)")
     p.add_argument("--split", default="val")
     p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--ablations", default="", help=f"comma-separated, of {list(ABLATIONS)} (with CKPT)")
     args = p.parse_args()
+    ablations = [a for a in args.ablations.split(",") if a]
+    unknown = sorted(set(ablations) - set(ABLATIONS))
+    if unknown or (ablations and not args.ckpt):
+        p.error(f"--ablations {unknown or ablations}: choose of {list(ABLATIONS)}, with a checkpoint")
     specs = synthetic_routes(120, 0, args.split, args.routes, args.length)
-    planners = [("expert", None), ("constant_velocity", None), ("stationary", None)]
-    planners += [("UniTeD", args.ckpt)] if args.ckpt else []
+    planners = [("expert", None, {}), ("constant_velocity", None, {}), ("stationary", None, {})]
+    planners += [("UniTeD", args.ckpt, {})] + [(f"UniTeD {a}", args.ckpt, ABLATIONS[a]) for a in ablations]
     columns = {}
-    for name, ckpt in planners:
+    for name, ckpt, fed in planners if args.ckpt else planners[:3]:
         rig, size = "nuscenes6", (64, 128)
         if ckpt:
             from united.drive import camera_settings
@@ -51,7 +60,7 @@ def main() -> None:
             rig, size = camera_settings(stored_config(read_checkpoint(ckpt), ckpt))
         start = time.perf_counter()
         records = drive_routes(
-            specs, DriveSettings(rig, size), agent=None if ckpt else name, ckpt_path=ckpt, workers=args.workers
+            specs, DriveSettings(rig, size, **fed), agent=None if ckpt else name, ckpt_path=ckpt, workers=args.workers
         )
         scores = summary(records)
         columns[name] = {

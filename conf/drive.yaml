@@ -28,3 +28,7 @@ workers: 1
 # GIFs of the first `video_routes` routes (null: every route; 0: none)
 video_routes: 1
 device: cpu
+# diagnosis (united.closedloop.runner.DriveSettings): the ego velocity / acceleration the planner is fed,
+# measured | zero | no_acceleration | expert (the logged expert's at the same time); reset_memory: every frame anew
+ego_status: measured
+reset_memory: false

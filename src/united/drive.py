@@ -38,7 +38,12 @@ def drive(cfg: DictConfig) -> dict[str, float]:
     specs = synthetic_routes(r.scenes, r.seed, r.split, r.n, r.length)
     out_dir = Path(cfg.paths.output_dir)
     settings = DriveSettings(
-        rig, image_size, float(r.min_timeout), str(out_dir / "videos") if cfg.video_routes != 0 else None
+        rig,
+        image_size,
+        float(r.min_timeout),
+        str(out_dir / "videos") if cfg.video_routes != 0 else None,
+        ego_status=str(cfg.ego_status),
+        reset_memory=bool(cfg.reset_memory),
     )
     records = drive_routes(
         specs,

@@ -244,3 +244,20 @@ def test_a_stop_plan_brakes_straight():
     """A plan that stays at the ego (stationary) brakes without steering (the official atan2(0, 0) steers right)."""
     control = PIDController().control(np.zeros((8, 2)), 0.0, 5.0)
     assert control.brake == 1.0 and control.throttle == 0.0 and control.steer == 0.0
+
+
+def test_speed_pid_steps_while_braking_as_the_official_controller():
+    """team_code/pid_controller.py steps the speed PID before zeroing the throttle of a braking step, so a brake
+    pushes a zero delta into its integral window: the throttle after a long brake holds no memory of old deltas."""
+    straight = np.stack([np.arange(1.0, 9.0) * 2.0, np.zeros(8)], -1)
+    controller = PIDController()
+    controller.control(straight, 4.0, 3.0)  # throttle: delta clipped to 0.25
+    assert controller.speed_pid.window[-1] == pytest.approx(0.25)
+    control = controller.control(straight, 4.0, 5.0)  # 5 / 4 > brake_ratio 1.1: brake
+    assert control.brake == 1.0 and control.throttle == 0.0
+    assert list(controller.speed_pid.window)[-2:] == pytest.approx([0.25, 0.0])
+    for _ in range(40):  # a window's length of brakes, then the same throttle step as a fresh controller's
+        controller.control(straight, 4.0, 5.0)
+    assert controller.control(straight, 4.0, 3.0).throttle == pytest.approx(
+        PIDController().control(straight, 4.0, 3.0).throttle
+    )

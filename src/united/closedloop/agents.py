@@ -5,8 +5,10 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import numpy as np
+
 from united.agents import build_agent
-from united.closedloop.controller import Plan
+from united.closedloop.controller import Plan, waypoint_speed
 from united.data.schema import Frame
 
 
@@ -57,6 +59,21 @@ class ModelDriver:
 
     def act(self, frame: Frame) -> Plan:
         return self.planner.plan(frame)
+
+    def info(self, stop_speed: float) -> dict[str, float]:
+        """The last plan's candidates: the selected one's score, and the best score among the candidates slower
+        than ``stop_speed`` (a stop) and among the others (a go)."""
+        out = self.planner.outputs
+        scores = out["scores"][0].double().cpu().numpy()
+        speeds = np.array([waypoint_speed(c) for c in out["candidates"][0].double().cpu().numpy()])
+        stop = speeds < stop_speed
+        best = int(scores.argmax())
+        return {
+            "score": float(scores[best]),
+            "stop_score": float(scores[stop].max()) if stop.any() else 0.0,
+            "go_score": float(scores[~stop].max()) if (~stop).any() else 0.0,
+            "stop_candidates": int(stop.sum()),
+        }
 
 
 def build_driver(agent: str | None = None, ckpt_path: str | None = None, device: str = "cpu") -> Driver:

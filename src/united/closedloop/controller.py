@@ -85,7 +85,9 @@ class PIDController:
         steer = float(np.clip(self.turn_pid.step(angle), -1.0, 1.0))
         brake = desired_speed < self.brake_speed or speed / desired_speed > self.brake_ratio
         delta = float(np.clip(desired_speed - speed, 0.0, self.clip_delta))
-        throttle = 0.0 if brake else float(np.clip(self.speed_pid.step(delta), 0.0, self.max_throttle))
+        # the speed PID steps while braking too (the official order): its window then forgets the old deltas
+        throttle = float(np.clip(self.speed_pid.step(delta), 0.0, self.max_throttle))
+        throttle = 0.0 if brake else throttle
         return VehicleControl(throttle=throttle, steer=steer, brake=float(brake))
 
 

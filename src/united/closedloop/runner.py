@@ -16,28 +16,44 @@ import numpy as np
 from tqdm import tqdm
 
 from united.closedloop.agents import Driver, build_driver
-from united.closedloop.controller import PlanFollower
+from united.closedloop.controller import PIDController, Plan, PlanFollower
 from united.closedloop.infractions import INFRACTION_KEYS, RouteMonitor
 from united.closedloop.routes import RouteSpec, build_route
 from united.closedloop.video import RouteVideo
-from united.data.schema import FRAME_DT
+from united.data.schema import FRAME_DT, Frame
 from united.data.synthetic.groundtruth import SceneGroundTruth
 from united.data.synthetic.render import SceneRenderer
 from united.data.synthetic.rigs import rig_cameras
 from united.data.synthetic.storage import scene_seeds
 from united.data.synthetic.traffic import DT
+from united.data.synthetic.world import World
 from united.metrics.bench2drive import bench2drive_scores
 
 STEPS_PER_FRAME = int(round(FRAME_DT / DT))
 JPEG_QUALITY = 90  # the generated dataset's images (storage.write_scene): the model sees what it trained on
+STOP_SPEED = PIDController().brake_speed  # a plan slower than this is a stop: the controller brakes
+
+
+EGO_STATUS = ("measured", "zero", "no_acceleration", "expert")
 
 
 @dataclass(frozen=True)
 class DriveSettings:
+    """``ego_status`` and ``reset_memory`` are diagnoses of what the driver is fed: the ego's measured velocity
+    and acceleration (the default), zeros, the velocity alone, or the velocity and acceleration the logged expert
+    has at the same time of the same scene (a twin world the expert drives); the memory carried from frame to
+    frame (the default) or reset at every frame."""
+
     rig: str = "nuscenes6"
     image_size: tuple[int, int] = (64, 128)  # rendered camera images (H, W)
     min_timeout: float = 300.0  # RouteTimeoutBehavior.MIN_TIMEOUT
     video_dir: str | None = None
+    ego_status: str = "measured"
+    reset_memory: bool = False
+
+    def __post_init__(self) -> None:
+        if self.ego_status not in EGO_STATUS:
+            raise ValueError(f"ego_status={self.ego_status!r}: choose one of {list(EGO_STATUS)}")
 
 
 def _camera_images(renderer: SceneRenderer, snap) -> np.ndarray:
@@ -49,10 +65,44 @@ def _camera_images(renderer: SceneRenderer, snap) -> np.ndarray:
     return np.stack(out)
 
 
-def drive_route(spec: RouteSpec, driver: Driver, settings: DriveSettings) -> dict:
-    """Drive one route to its end (completed, deviated, blocked or timed out); its leaderboard record."""
+def fed_ego_status(frame: Frame, mode: str, expert: World | None = None) -> Frame:
+    """``frame`` with the ego velocity and acceleration of ``DriveSettings.ego_status``."""
+    if mode == "measured":
+        return frame
+    velocity, acceleration = frame.ego.velocity, np.zeros(2, np.float32)
+    if mode == "zero":
+        velocity = np.zeros(2, np.float32)
+    elif mode == "expert":
+        snap = expert.snapshot()
+        velocity, acceleration = snap.ego_velocity.astype(np.float32), snap.ego_acceleration.astype(np.float32)
+    return replace(frame, ego=replace(frame.ego, velocity=velocity, acceleration=acceleration))
+
+
+def frame_record(frame: Frame, plan: Plan | None, driver: Driver, stop_speed: float = STOP_SPEED) -> dict:
+    """What a driver was fed and planned at one frame: the ego status, the command, the plan's desired speed
+    (as the controller reads it), its reach and first waypoint, and the driver's own ``info`` (a checkpoint's
+    candidate scores)."""
+    record = {
+        "time": round(float(frame.timestamp), 3),
+        "fed_speed": float(frame.ego.velocity[0]),
+        "fed_acceleration": float(frame.ego.acceleration[0]),
+        "command": int(frame.ego.command),
+    }
+    if plan is not None:
+        record["plan_speed"] = plan.desired_speed()
+        record["plan_length"] = float(np.linalg.norm(plan.aim_points()[-1]))
+        record["first_waypoint"] = float(np.linalg.norm(plan.trajectory[0, :2]))
+        if hasattr(driver, "info"):
+            record.update(driver.info(stop_speed))
+    return record
+
+
+def drive_route(spec: RouteSpec, driver: Driver, settings: DriveSettings, frames: list | None = None) -> dict:
+    """Drive one route to its end (completed, deviated, blocked or timed out); its leaderboard record. ``frames``,
+    when given, receives a ``frame_record`` per planning frame."""
     wall = time.perf_counter()
     world, route = build_route(spec)
+    expert = build_route(spec)[0] if settings.ego_status == "expert" else None
     monitor = RouteMonitor(world, route, settings.min_timeout)
     cameras = rig_cameras(settings.rig, tuple(settings.image_size))
     video = RouteVideo(world, route) if settings.video_dir else None
@@ -63,18 +113,30 @@ def drive_route(spec: RouteSpec, driver: Driver, settings: DriveSettings) -> dic
     )
     truth, follower, start = SceneGroundTruth(world, [], spec.scene), PlanFollower(), world.time
     driver.reset()
-    step, plan, plan_pose = 0, None, world.ego_pose
+    step, plan, plan_pose, log = 0, None, world.ego_pose, None
     while not monitor.done:
         if step % STEPS_PER_FRAME == 0:
             snap = world.snapshot()
             truth.snaps = [snap]  # the current frame only: no future is known to the driver
             images = _camera_images(renderer, snap) if renderer else None
-            plan, plan_pose = driver.act(truth.frame(0, replace(cameras, images=images))), world.ego_pose.copy()
+            frame = fed_ego_status(truth.frame(0, replace(cameras, images=images)), settings.ego_status, expert)
+            if settings.reset_memory:
+                driver.reset()
+            plan, plan_pose = driver.act(frame), world.ego_pose.copy()
             if plan is not None:
                 follower.set_plan(plan, plan_pose)
+            if frames is not None:
+                # brake: share of the frame's world steps with the brake on, summed while they run
+                log = {**frame_record(frame, plan, driver), "speed": world.ego_v, "acceleration": world.ego_a}
+                log["brake"] = 0.0
+                frames.append(log)
             if video:
                 video.add(images, world, plan, plan_pose, monitor.events, monitor.completion.value)
         world.step(None if plan is None else follower.command(world.ego_pose, world.ego_v))
+        if expert is not None:
+            expert.step()
+        if log is not None and plan is not None:
+            log["brake"] += follower.last.brake / STEPS_PER_FRAME
         monitor.update()
         step += 1
     record = monitor.record(
@@ -95,8 +157,16 @@ def _init_worker(agent: str | None, ckpt_path: str | None, device: str) -> None:
     _WORKER["driver"] = build_driver(agent, ckpt_path, device)
 
 
-def _drive_job(job: tuple[RouteSpec, DriveSettings]) -> dict:
-    return drive_route(job[0], _WORKER["driver"], job[1])
+def _drive_job(job: tuple[RouteSpec, DriveSettings, bool]) -> tuple[dict, list | None]:
+    return _drive_logged(job[0], _WORKER["driver"], job[1], job[2])
+
+
+def _drive_logged(spec: RouteSpec, driver: Driver, settings: DriveSettings, log: bool) -> tuple[dict, list | None]:
+    frames = [] if log else None
+    record = drive_route(spec, driver, settings, frames)
+    for f in frames or []:
+        f["route_id"] = spec.route_id
+    return record, frames
 
 
 def drive_routes(
@@ -107,10 +177,16 @@ def drive_routes(
     device: str = "cpu",
     workers: int = 1,
     video_routes: int | None = None,
+    frames: list | None = None,
 ) -> list[dict]:
-    """Records of every route in route order; GIFs for the first ``video_routes`` (all when None)."""
+    """Records of every route in route order; GIFs for the first ``video_routes`` (all when None); ``frames``,
+    when given, receives every route's ``frame_record``s (each with its ``route_id``) in route order."""
     jobs = [
-        (s, settings if video_routes is None or i < video_routes else replace(settings, video_dir=None))
+        (
+            s,
+            settings if video_routes is None or i < video_routes else replace(settings, video_dir=None),
+            frames is not None,
+        )
         for i, s in enumerate(specs)
     ]
     name = agent or Path(str(ckpt_path)).name
@@ -118,17 +194,20 @@ def drive_routes(
         if workers > 1:
             ctx = multiprocessing.get_context("spawn")
             with ctx.Pool(workers, _init_worker, (agent, ckpt_path, device)) as pool:
-                records = []
-                for record in pool.imap(_drive_job, jobs):
-                    records.append(record)
+                results = []
+                for result in pool.imap(_drive_job, jobs):
+                    results.append(result)
                     bar.update()
         else:
-            driver, records = build_driver(agent, ckpt_path, device), []
-            for spec, job_settings in jobs:
-                records.append(drive_route(spec, driver, job_settings))
+            driver, results = build_driver(agent, ckpt_path, device), []
+            for job in jobs:
+                results.append(_drive_logged(job[0], driver, *job[1:]))
                 bar.update()
+    records = [record for record, _ in results]
     for i, record in enumerate(records):
         record["index"] = i
+    if frames is not None:
+        frames += [f for _, route_frames in results for f in route_frames]
     return records
 
 
