@@ -118,7 +118,7 @@ def dense_reference(sda, query, keypoints, feats, ego2img):
     loc, valid = project_keypoints(keypoints, ego2img, IMG_HW)
     point = torch.cat([keypoints / sda.position_scale, keypoints - keypoints.mean(2, keepdim=True)], -1)
     point_logits = sda.weights_fc(torch.relu(query[:, :, None] + sda.point_embed(point))).view(b, n, k, n_lvl, m)
-    cam = (ego2img[:, :, :3] / torch.tensor([IMG_HW[1], IMG_HW[0], 1.0])[:, None]).flatten(2)  # (B, V, 12)
+    cam = camera_projection(ego2img, IMG_HW).flatten(2)  # (B, V, 12)
     cam_logits = sda.camera_embed(cam).view(b, v, n_lvl, m)
     logits = point_logits[:, None] + cam_logits[:, :, None, None]  # (B, V, N, K, L, M)
     weights = logits.permute(0, 2, 5, 1, 3, 4).reshape(b, n, m, -1).softmax(-1)  # dense softmax over V*K*L

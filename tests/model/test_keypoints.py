@@ -45,7 +45,7 @@ def test_box_keypoints_project_to_expected_pixels():
     ]:
         kp = box_keypoints(torch.tensor([[BOX + [yaw]]]))
         loc, valid = project_keypoints(kp, ego2img, IMG_HW)
-        uv = loc[0, 0, 0] * torch.tensor([IMG_HW[1], IMG_HW[0]])  # back to pixels
+        uv = loc[0, 0, 0] * torch.tensor([IMG_HW[1], IMG_HW[0]]) - 0.5  # back to pixels (integer = pixel centre)
         assert valid.all()
         # centre, front (+0.45 l), left (+0.45 w), top (+0.45 h)
         torch.testing.assert_close(uv[[0, 1, 3, 5]], torch.tensor(expected), atol=1e-3, rtol=0)

@@ -49,11 +49,15 @@ def ms_deform_attn(
 
 
 def camera_projection(ego2img: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
-    """(B, V, 4, 4) ego -> pixel matrices -> (B, V, 3, 4) ego -> (u / W, v / H, 1) times depth: its rows map a
-    point to [0, 1] image locations after the division by depth, and flattened they are the pixel-free camera
-    description that the camera embedding reads (SparseDrive's normalised projection matrix)."""
+    """(B, V, 4, 4) ego -> pixel matrices -> (B, V, 3, 4) ego -> ((u + 0.5) / W, (v + 0.5) / H, 1) times depth: its
+    rows map a point to [0, 1] image locations after the division by depth, and flattened they are the pixel-free
+    camera description that the camera embedding reads (SparseDrive's normalised projection matrix). The half pixel:
+    integer pixel coordinates are pixel centres (the data's convention, data/transforms.py), and grid_sample with
+    align_corners=False reads pixel i's centre at (i + 0.5) / W; u / W alone would read half a pixel up-left."""
     h, w = image_hw
-    return ego2img[:, :, :3].float() / ego2img.new_tensor([w, h, 1.0], dtype=torch.float32)[:, None]
+    to_unit = ego2img.new_tensor([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]], dtype=torch.float32)
+    to_unit = to_unit / ego2img.new_tensor([w, h, 1.0], dtype=torch.float32)[:, None]
+    return to_unit @ ego2img[:, :, :3].float()
 
 
 def project(
