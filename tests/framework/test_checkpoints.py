@@ -12,8 +12,9 @@ import torch
 
 import united
 from tests.conftest import CONF, compose_cfg
+from united.data.batch import collate_clips
 from united.eval import evaluate
-from united.runtime import resolved_config
+from united.runtime import build_datamodule, resolved_config
 from united.train import train
 from united.utils.checkpoint import (
     CheckpointError,
@@ -142,3 +143,21 @@ def test_the_config_of_every_experiment_passes_the_check(tmp_path, experiment):
     cfg = compose_cfg("train", [f"+experiment={experiment}"] if experiment else [], tmp_path)
     stored = stored_config({"united_config": resolved_config(cfg)}, tmp_path / "x.ckpt")
     assert stored.model._target_ == cfg.model._target_
+
+
+def test_a_copied_checkpoint_loads_and_predicts_without_the_training_machines_files(trained_run, tmp_path, make_cfg):
+    """On another machine the stored config names anchor files and a data root that are not there: the network is
+    rebuilt from the anchors its state dict holds."""
+    checkpoint = torch.load(Path(trained_run[0].paths.output_dir) / "checkpoints" / "last.ckpt", weights_only=True)
+    config, gone = checkpoint["united_config"], tmp_path / "training_machine"
+    files = {task: str(gone / Path(file).name) for task, file in config["anchors"]["files"].items()}
+    config["anchors"]["files"], config["model"]["net"]["anchors"] = files, dict(files)
+    config["data"]["source"]["root"] = config["data"]["prepare"]["root"] = str(gone / "synthetic")
+    torch.save(checkpoint, tmp_path / "copied.ckpt")
+    system, stored = united.load_checkpoint(tmp_path / "copied.ckpt")
+    assert stored.anchors.files == files and not gone.exists()
+    for task in ("agent", "map", "plan"):
+        assert torch.equal(system.net.anchor(task), checkpoint["state_dict"][f"net.anchor_{task}"]), task
+    val = build_datamodule(make_cfg("train"), stage="validate").val_set
+    plan = system.net.predict(collate_clips([val[0]]))["plan"]["traj"]
+    assert plan.shape == (1, 8, 3) and torch.isfinite(plan).all()

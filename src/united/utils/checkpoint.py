@@ -215,14 +215,23 @@ def load_weights(system: torch.nn.Module, checkpoint: dict, path: str | Path) ->
         )
 
 
+def stored_anchors(checkpoint: dict, cfg: DictConfig) -> dict[str, torch.Tensor]:
+    """The anchor priors the network was trained with, from its buffers (``net.anchor_<task>``): the stored config
+    names them by files of the training machine, which a copied checkpoint must not need."""
+    state = checkpoint["state_dict"]
+    return {task: state[f"net.anchor_{task}"] for task in cfg.model.net.anchors if f"net.anchor_{task}" in state}
+
+
 def load_checkpoint(path: str | Path, map_location: str = "cpu") -> tuple[torch.nn.Module, DictConfig]:
     """Rebuild the system a checkpoint was trained as and load its weights; returns ``(system, cfg)``.
 
+    Needs no file but the checkpoint (the anchors come from its state dict, no pretrained backbone is fetched).
     ``system.net`` is the UniTeD network (``system.net.predict(batch)``); ``cfg`` is the resolved run config."""
     checkpoint = read_checkpoint(path)
     cfg = stored_config(checkpoint, path)
     cfg.model.net.backbone.pretrained = False  # the checkpoint's weights replace the initialisation: fetch none
-    system = hydra.utils.instantiate(cfg.model)
+    net = hydra.utils.instantiate(cfg.model.net, anchors=stored_anchors(checkpoint, cfg))
+    system = hydra.utils.instantiate(cfg.model, net=net)
     system.run_config = OmegaConf.to_container(cfg)
     load_weights(system, checkpoint, path)
     return system.to(map_location).eval(), cfg
