@@ -31,6 +31,7 @@ from omegaconf import open_dict
 
 from united.data.batch import collate_clips
 from united.data.synthetic import ensure_synthetic
+from united.data.synthetic.storage import FORMAT_VERSION
 from united.metrics.collection import DetectionMAP, MapAP
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,7 +74,7 @@ def history_frame(batch: dict, k: int) -> dict:
 def clean_single_pass(net):
     """Inference as one decoder pass at t = 0 from the clean anchors (the training path at its lowest level)."""
     init_sample, steps = net.diffusion.init_sample, net.diffusion.inference_steps
-    net.diffusion.init_sample = lambda prior, generator=None: prior
+    net.diffusion.init_sample = lambda prior, *args, **kwargs: prior
     net.diffusion.set_timesteps(1)
     try:
         yield
@@ -170,8 +171,9 @@ def main() -> None:
     p.add_argument(
         "--world",
         type=Path,
-        default=Path("/tmp/united_bench_perception/nuscenes6_64x128_n10_f10"),
-        help="synthetic world (generated when absent: 10 scenes of 10 frames at 64x128, one clip per training scene)",
+        default=Path(f"/tmp/united_bench_perception/v{FORMAT_VERSION}_nuscenes6_64x128_n10_f10"),
+        help="synthetic world (generated when absent: 10 scenes of 10 frames at 64x128, one clip per training scene; "
+        "the format version in the name keeps an older world from being refused)",
     )
     p.add_argument("--freeze-backbone", action="store_true", help="untrained, cached image features")
     p.add_argument("--free-queries", action="store_true", help="free latents into the last block's heads, no decoder")
