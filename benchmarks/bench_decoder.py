@@ -5,17 +5,20 @@ For each paradigm: median wall time of forward + backward over `--repeats` runs 
 the criterion alone on the same outputs, and the ratio to the full UniTeD setting (unified, diffusion, TTM).
 History frames (T - 1) run under no_grad to fill the memory, so memory "off" also skips them.
 
-`--baseline REV` instead times the training step (forward + backward) of the full UniTeD at the CPU default's
-geometry (the `cpu` preset with its anchor counts, 6 views at 64x128, batch 8, T = 2) for the working tree and for
-the model package of git revision REV, interleaved round by round in one run.
+`--baseline REV [REV ...]` instead times the training step (forward + backward) of the full UniTeD at the CPU
+default's geometry (the `cpu` preset with its anchor counts, 6 views at 64x128, batch 8, T = 2) for the working tree
+and for the model package of each git revision REV, interleaved round by round in one run (the order rotated every
+round), in wall time and in CPU time of the process (steadier when other jobs share the cores).
 
     .venv/bin/python benchmarks/bench_decoder.py --repeats 3
     .venv/bin/python benchmarks/bench_decoder.py --baseline HEAD~1 --repeats 5
+    .venv/bin/python benchmarks/bench_decoder.py --baseline c8be0fb HEAD --repeats 5 --threads 2
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -50,11 +53,11 @@ def cpu_default_batch(batch: int, frames: int, views: int = 6, hw: tuple[int, in
     return out
 
 
-def versus_baseline(rev: str, repeats: int, batch: int, frames: int) -> None:
+def versus_baseline(revs: list[str], repeats: int, batch: int, frames: int) -> None:
     data = cpu_default_batch(batch, frames)
     counts = get_preset("cpu")["anchor_counts"]
     steps = {}
-    for name, cls in (("current", UniTeD), (f"baseline {rev}", load_baseline(rev))):
+    for name, cls in [("current", UniTeD)] + [(f"baseline {rev}", load_baseline(rev)) for rev in revs]:
         torch.manual_seed(0)
         model = cls.from_preset("cpu", anchors=make_anchors(counts))
 
@@ -64,19 +67,23 @@ def versus_baseline(rev: str, repeats: int, batch: int, frames: int) -> None:
 
         step()  # warm-up
         steps[name] = step
-    times = {name: [] for name in steps}
+    times = {name: [] for name in steps}  # (wall s, CPU s of this process) per round
     for r in range(repeats):
-        for name in list(steps)[r % 2 :] + list(steps)[: r % 2]:
-            start = time.perf_counter()
+        for name in list(steps)[r % len(steps) :] + list(steps)[: r % len(steps)]:
+            start, cpu = time.perf_counter(), time.process_time()
             steps[name]()
-            times[name].append(time.perf_counter() - start)
-        print(f"  round {r + 1}: " + ", ".join(f"{n} {1e3 * t[-1]:.0f} ms" for n, t in times.items()), flush=True)
+            times[name].append((time.perf_counter() - start, time.process_time() - cpu))
+        print(f"  round {r + 1}: " + ", ".join(f"{n} {1e3 * t[-1][0]:.0f} ms" for n, t in times.items()), flush=True)
     print(f"cpu preset, anchors {counts}, 6 views 64x128, B={batch}, T={frames}, {torch.get_num_threads()} threads")
-    print("| model | train step (ms, median) | steps/s |\n|---|---|---|")
+    print(f"load average at the end: {' / '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    print("| model | train step (ms, median) | steps/s | CPU s / step (median) |\n|---|---|---|---|")
     for name, t in times.items():
-        print(f"| {name} | {1e3 * statistics.median(t):.0f} | {1 / statistics.median(t):.2f} |")
-    ratios = [c / b for c, b in zip(*times.values())]
-    print(f"current / baseline: {statistics.median(ratios):.2f} (per-round median)")
+        wall, cpu = (statistics.median(x) for x in zip(*t))
+        print(f"| {name} | {1e3 * wall:.0f} | {1 / wall:.2f} | {cpu:.2f} |")
+    for name in list(times)[1:]:
+        for i, unit in enumerate(("wall", "CPU")):
+            ratios = [c[i] / b[i] for c, b in zip(times["current"], times[name])]
+            print(f"current / {name} ({unit} time): {statistics.median(ratios):.2f} (per-round median)")
 
 
 def main() -> None:
@@ -85,7 +92,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=None, help="default: 2, or 8 with --baseline")
     parser.add_argument("--frames", type=int, default=None, help="T = n_hist + 1 (default: 4, or 2 with --baseline)")
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--baseline", default=None, metavar="REV", help="training step vs the model at git REV")
+    parser.add_argument(
+        "--baseline", nargs="+", default=None, metavar="REV", help="training step vs the model at each git REV"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.baseline:

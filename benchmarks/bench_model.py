@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+import re
 import statistics
 import subprocess
 import sys
@@ -144,7 +145,7 @@ def end_to_end_ms(
 
 def load_baseline(rev: str):
     """The UniTeD class of `src/united/model` at git revision `rev`: the package is copied into a temporary folder
-    as `united_baseline` with its imports rewritten, so both versions run side by side in this process."""
+    as `united_baseline_<rev>` with its imports rewritten, so the versions run side by side in this process."""
     files = subprocess.run(
         ["git", "ls-tree", "--name-only", rev, "src/united/model/"],
         cwd=ROOT,
@@ -154,15 +155,16 @@ def load_baseline(rev: str):
     ).stdout.split()
     if not files:
         raise SystemExit(f"--baseline {rev}: no src/united/model/ at that revision")
-    package = Path(tempfile.mkdtemp()) / "united_baseline"
+    name = "united_baseline_" + re.sub(r"\W", "_", rev)  # one package per revision: several load side by side
+    package = Path(tempfile.mkdtemp()) / name
     package.mkdir()
     for file in files:
         text = subprocess.run(
             ["git", "show", f"{rev}:{file}"], cwd=ROOT, check=True, capture_output=True, text=True
         ).stdout
-        (package / Path(file).name).write_text(text.replace("united.model", "united_baseline"))
+        (package / Path(file).name).write_text(text.replace("united.model", name))
     sys.path.insert(0, str(package.parent))
-    return importlib.import_module("united_baseline.united").UniTeD
+    return importlib.import_module(f"{name}.united").UniTeD
 
 
 def matmul_peak_gflops(repeats: int = 5, n: int = 2048) -> float:

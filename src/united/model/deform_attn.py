@@ -83,9 +83,6 @@ def project_keypoints(
     return loc.unflatten(2, (n, k)), valid.unflatten(2, (n, k))
 
 
-CORNERS = ((0, 0), (1, 0), (0, 1), (1, 1))  # bilinear corners as (dx, dy)
-
-
 def bilinear_gather(
     rows: torch.Tensor,
     level_shapes: tuple[tuple[int, int], ...],
@@ -98,34 +95,89 @@ def bilinear_gather(
 
     rows (R, C): G images per level flattened channels-last, level l from row level_start[l]; image (S,) long
     index into G; loc (S, 2) in [0, 1] (x, y); weights (S, L, M) per level and head, each head owning C / M
-    channels -> (S, C). Corners outside the image get zero weight (zero padding). Every level, corner and head of
-    a sample is one bag of a single `embedding_bag` over rows of C / M channels: one gather whose per-sample
-    weights fuse bilinear and attention weights, with no (S, L, C) intermediate."""
-    s, n_lvl, m = weights.shape
-    hw = torch.tensor(level_shapes, device=loc.device)  # (L, 2) (H_l, W_l)
-    h_l, w_l = hw[:, 0, None], hw[:, 1, None]  # (L, 1)
-    xy = loc[:, None] * hw.flip(-1).to(loc.dtype) - 0.5  # (S, L, 2) pixel coordinates; pixel centres at integers
-    corner = xy.detach().floor()[:, :, None] + xy.new_tensor(CORNERS)  # (S, L, 4, 2)
-    bilinear = (1 - (xy[:, :, None] - corner).abs()).prod(-1)  # (S, L, 4); gradient to loc
-    cx, cy = corner.int().unbind(-1)  # int32 indices: half the index traffic (the table has < 2^31 rows)
-    inside = (cx >= 0) & (cx < w_l) & (cy >= 0) & (cy < h_l)
-    start = torch.tensor(level_start, device=loc.device)[:, None]
-    row = (
-        start
-        + image[:, None, None] * (h_l * w_l)
-        + cy.clamp(min=0).minimum(h_l - 1) * w_l
-        + cx.clamp(min=0).minimum(w_l - 1)
-    )  # (S, L, 4)
-    head = torch.arange(m, device=loc.device, dtype=torch.int32)[:, None, None]
-    idx = (row * m).int()[:, None] + head  # (S, M, L, 4)
-    wgt = (bilinear * inside)[:, None] * weights.transpose(1, 2).contiguous()[..., None]  # (S, M, L, 4)
-    out = F.embedding_bag(
-        idx.view(s * m, n_lvl * 4),
-        rows.view(-1, rows.shape[1] // m),
-        mode="sum",
-        per_sample_weights=wgt.reshape(s * m, n_lvl * 4).to(rows.dtype),  # autocast leaves the table in bf16/fp16
-    )
-    return out.view(s, rows.shape[1])
+    channels -> (S, C). Corners outside the image get zero weight (zero padding). The forward is one
+    `embedding_bag` whose bags are (sample, head) and whose items are every level and corner, with bilinear and
+    attention weights fused: no (S, L, C) intermediate. The backward (`_BilinearGather`) is written out: autograd
+    of that bag would sort M times more indices than there are corners."""
+    return _BilinearGather.apply(rows, loc, weights, image, tuple(level_shapes), tuple(level_start))
+
+
+def _corners(level_shapes, level_start, image: torch.Tensor, loc: torch.Tensor):
+    """-> row (S, L*4) int32 table row of each corner (dy, dx order, clamped to the image), bilinear (S, L, 4)
+    weights with the outside corners zeroed, the masked 1-D weights (S, L, 2 axes (x, y), 2 offsets) and
+    their derivative w.r.t. the fractional pixel position (same shape)."""
+    hw = torch.tensor(level_shapes, dtype=torch.int32, device=loc.device)  # (L, 2) (H_l, W_l)
+    size = hw.flip(-1)  # (L, 2) (W_l, H_l)
+    px = loc.detach()[:, None] * size.to(loc.dtype) - 0.5  # (S, L, 2) pixel coordinates; pixel centres at integers
+    base = px.floor()
+    frac = px - base
+    pos = base.int()[..., None] + torch.tensor([0, 1], dtype=torch.int32, device=loc.device)  # (S, L, 2, 2)
+    inside = (pos >= 0) & (pos < size[..., None])
+    axis_w = torch.stack([1 - frac, frac], -1) * inside
+    slope = inside * torch.tensor([-1.0, 1.0], dtype=loc.dtype, device=loc.device)  # d axis_w / d frac
+    bilinear = (axis_w[:, :, 1, :, None] * axis_w[:, :, 0, None, :]).flatten(2)  # (S, L, 4): y outer, x inner
+    x, y = pos.clamp(min=0).minimum(size[..., None] - 1).unbind(2)  # (S, L, 2) each
+    start = torch.tensor(level_start, dtype=torch.int32, device=loc.device)
+    level_row = start + image.int()[:, None] * (hw[:, 0] * hw[:, 1])  # (S, L) first row of the sample's image
+    row = level_row[..., None, None] + y[..., :, None] * size[:, 0, None, None] + x[..., None, :]
+    return row.flatten(1), bilinear, axis_w, slope
+
+
+class _BilinearGather(torch.autograd.Function):
+    """`bilinear_gather` with a hand-written backward. It recomputes the per-level samples (S, L, C) with one
+    bag per (sample, level) over whole rows, M times fewer indices than the forward's head split; from them
+    come the attention weights' gradient, the bilinear weights' one (hence the locations', analytically) and the
+    rows' one as a single `embedding_bag` over the corners sorted by row (the transposed gather, CSR-style): a
+    row's gradient is the weighted sum of the output gradients of the samples that read it."""
+
+    @staticmethod
+    def forward(ctx, rows, loc, weights, image, level_shapes, level_start):
+        s, n_lvl, m = weights.shape
+        row, bilinear, axis_w, slope = _corners(level_shapes, level_start, image, loc)
+        head = torch.arange(m, dtype=torch.int32, device=loc.device)[:, None]
+        idx = (row * m)[:, None] + head  # (S, M, L*4) rows of the (R*M, C/M) head-split table
+        wgt = bilinear[:, None] * weights.transpose(1, 2)[..., None]  # (S, M, L, 4)
+        out = F.embedding_bag(
+            idx.view(s * m, n_lvl * 4),
+            rows.view(-1, rows.shape[1] // m),
+            mode="sum",
+            per_sample_weights=wgt.reshape(s * m, n_lvl * 4).to(rows.dtype),  # autocast leaves the table in bf16/fp16
+        )
+        ctx.save_for_backward(rows, weights, row, bilinear, axis_w, slope)
+        ctx.level_shapes = level_shapes
+        return out.view(s, rows.shape[1])
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out):
+        rows, weights, row, bilinear, axis_w, slope = ctx.saved_tensors
+        s, n_lvl, m = weights.shape
+        r, c = rows.shape
+        corner_w = bilinear.view(s * n_lvl, 4).to(rows.dtype).requires_grad_(ctx.needs_input_grad[1])
+        with torch.enable_grad():
+            sampled = F.embedding_bag(row.view(s * n_lvl, 4), rows.detach(), mode="sum", per_sample_weights=corner_w)
+        g = grad_out.reshape(s, 1, m, c // m)
+        grad_rows = grad_loc = grad_weights = None
+        if ctx.needs_input_grad[2]:
+            grad_weights = (sampled.detach().view(s, n_lvl, m, c // m) * g).sum(-1).to(weights.dtype)
+        level_grad = (weights.detach()[..., None] * g).view(s * n_lvl, c).to(rows.dtype)  # d loss / d sample
+        if ctx.needs_input_grad[1]:
+            (grad_w,) = torch.autograd.grad(sampled, corner_w, level_grad)
+            grad_w = grad_w.view(s, n_lvl, 2, 2).to(axis_w.dtype)  # (dy, dx)
+            grad_x = ((grad_w * axis_w[:, :, 1, :, None]).sum(2) * slope[:, :, 0]).sum(-1)  # (S, L)
+            grad_y = ((grad_w * axis_w[:, :, 0, None, :]).sum(3) * slope[:, :, 1]).sum(-1)
+            pixels = torch.tensor(ctx.level_shapes, dtype=grad_x.dtype, device=grad_x.device).flip(-1)  # (W_l, H_l)
+            grad_loc = (torch.stack([grad_x, grad_y], -1) * pixels).sum(1)
+        if ctx.needs_input_grad[0]:
+            flat = row.view(-1)
+            sorted_row, order = flat.sort(stable=True)
+            first = torch.searchsorted(
+                sorted_row, torch.arange(r, dtype=flat.dtype, device=flat.device), out_int32=True
+            )
+            grad_rows = F.embedding_bag(
+                (order // 4).int(), level_grad, first, mode="sum", per_sample_weights=corner_w.detach().view(-1)[order]
+            )
+        return grad_rows, grad_loc, grad_weights, None, None, None
 
 
 @dataclass(eq=False)
