@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 
 import hydra
 import lightning as L
@@ -21,6 +22,9 @@ log = logging.getLogger(__name__)
 
 def train(cfg: DictConfig) -> dict[str, float]:
     L.seed_everything(cfg.seed, workers=True)
+    # ClipDataModule stores where its train loader is and resumes it mid-epoch (ResumableLoader); Lightning's
+    # warning that it cannot looks for that state on the loader only
+    warnings.filterwarnings("ignore", "You're resuming from a checkpoint that ended before the epoch ended")
     resume = cfg.get("ckpt_path")
     if resume:  # our loader first (a local file, tensors and plain data only), then Lightning's, also weights-only
         check_compatible(united_config(read_checkpoint(resume), resume), cfg, resume)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import pickle
@@ -122,13 +123,16 @@ def test_last_ckpt_holds_the_final_step_when_the_metric_stops_improving(make_cfg
     assert torch.load(checkpoints / "last.ckpt", weights_only=True)["global_step"] == 6
 
 
-def _interrupted(tiny_world, tmp_path, sig: str, step: int) -> tuple[subprocess.CompletedProcess, Path]:
-    """``python -m united.train`` on QUICK, sent ``sig`` as training step ``step`` starts."""
+def _interrupted(
+    tiny_world, tmp_path, sig: str, step: int, extra: tuple[str, ...] = ()
+) -> tuple[subprocess.CompletedProcess, Path]:
+    """``python -m united.train`` on QUICK + ``extra``, sent ``sig`` as training step ``step`` starts."""
     run = tmp_path / "interrupted"
     overrides = (
         tiny_overrides(tiny_world, tmp_path)
         + QUICK
         + [
+            *extra,
             "+callbacks.signal._target_=tests.helpers.callbacks.SignalAtStep",
             f"+callbacks.signal.step={step}",
             f"+callbacks.signal.sig={sig}",
@@ -142,10 +146,10 @@ def _interrupted(tiny_world, tmp_path, sig: str, step: int) -> tuple[subprocess.
     return proc, run / "checkpoints" / "last.ckpt"
 
 
-def _resume(make_cfg, last: Path) -> dict:
+def _resume(make_cfg, last: Path, extra: tuple[str, ...] = ()) -> dict:
     """Resume from ``last``; the resumed run must log only the steps after the interruption (it really resumed)."""
     interrupted_at = torch.load(last, weights_only=True)["global_step"]
-    resumed = make_cfg("train", [*QUICK, f"ckpt_path={last}"], out="resumed")
+    resumed = make_cfg("train", [*QUICK, *extra, f"ckpt_path={last}"], out="resumed")
     train(resumed)
     out = Path(resumed.paths.output_dir)
     steps = [int(r["step"]) for r in csv.DictReader((out / "csv" / "version_0" / "metrics.csv").open()) if r["step"]]
@@ -153,12 +157,49 @@ def _resume(make_cfg, last: Path) -> dict:
     return _weights(out)
 
 
-def test_killed_after_the_first_checkpoint_the_resumed_run_matches(straight, tiny_world, tmp_path, make_cfg):
-    proc, last = _interrupted(tiny_world, tmp_path, "SIGKILL", step=3)
+@pytest.mark.parametrize(
+    "extra,saved_at",
+    [
+        ((), 2),  # the end of epoch 0
+        (("data.num_workers=2",), 2),  # the resumed epoch 1 used to be trained in the order of epoch 0
+        (("data.num_workers=2", "callbacks.last_checkpoint.every_n_train_steps=3"), 3),  # after batch 0 of epoch 1
+    ],
+    ids=["epoch end", "epoch end, 2 workers", "mid-epoch, 2 workers"],
+)
+def test_killed_after_the_first_checkpoint_the_resumed_run_matches(
+    straight, tiny_world, tmp_path, make_cfg, extra, saved_at
+):
+    proc, last = _interrupted(tiny_world, tmp_path, "SIGKILL", step=3, extra=extra)
     assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
-    assert torch.load(last, weights_only=True)["global_step"] == 2  # the end of epoch 0
+    assert torch.load(last, weights_only=True)["global_step"] == saved_at
     assert not last.with_name("last.ckpt.tmp").exists()
-    assert _same(straight, _resume(make_cfg, last)), "resumed training diverged from the uninterrupted run"
+    assert _same(straight, _resume(make_cfg, last, extra)), "resumed training diverged from the uninterrupted run"
+
+
+def _order(loader, epoch: int, batches: int | None = None) -> list[int]:
+    """Sample indices of ``batches`` batches (all: None) of the loader's pass over ``epoch``, its epoch set after its
+    iterator is made, as Lightning does."""
+    pass_ = iter(loader)
+    loader.sampler.set_epoch(epoch)
+    return [int(i) for batch in itertools.islice(pass_, batches) for i in batch["sample_index"]]
+
+
+def test_the_train_loader_follows_the_epoch_set_after_its_iterator_and_resumes_mid_epoch(make_cfg):
+    """With workers, the indices were drawn when the iterator was made, before Lightning's set_epoch."""
+    cfg = make_cfg("train", ["data.num_workers=2"])
+    datamodule = build_datamodule(cfg)
+    loader = datamodule.train_dataloader()
+    loader.sampler.set_epoch(1)
+    epoch_1 = list(loader.sampler)
+    assert _order(loader, 1) == epoch_1 != _order(loader, 0)
+    seen = _order(loader, 1, batches=2)
+    state = datamodule.state_dict()
+    assert state == {"train_position": [1, 2]}
+    resumed = build_datamodule(cfg)
+    resumed.load_state_dict(state)
+    loader = resumed.train_dataloader()
+    assert seen + _order(loader, 1) == epoch_1
+    assert _order(loader, 1) == epoch_1  # the skip applies to the resumed pass only
 
 
 def test_ctrl_c_finishes_the_step_saves_and_says_where(straight, tiny_world, tmp_path, make_cfg):

@@ -1,7 +1,8 @@
 """ClipDataModule: train / val / test ClipDatasets over one FrameSource and their DataLoaders.
 
-* train: reproducible shuffling (a seeded generator: the same seed gives the same order in every run;
-  under DDP a DistributedSampler with that seed, re-shuffled per epoch by Lightning's ``set_epoch``).
+* train: reproducible shuffling (the order of epoch e is a function of (seed, e), on one device as under DDP:
+  a DistributedSampler with that seed, re-shuffled per epoch by Lightning's ``set_epoch``), and a loader that
+  resumes where a checkpoint left it (``ResumableLoader``).
 * val / test / predict: scene-ordered streaming (``SceneStreamSampler``): each batch slot walks one scene in
   time order and ``scene_start`` marks where memory resets; under DDP whole scenes are split across ranks
   and every sample is evaluated exactly once. Because this module does its own distributed sampling,
@@ -10,9 +11,10 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import torch
@@ -38,6 +40,45 @@ def seed_worker(worker_id: int) -> None:
     dataset = get_worker_info().dataset
     if hasattr(dataset, "rng"):
         dataset.rng = np.random.default_rng(seed)
+
+
+class ResumableSampler(DistributedSampler):
+    """A DistributedSampler whose next pass can start ``start`` samples into the epoch (a mid-epoch resume)."""
+
+    start = 0
+
+    def __iter__(self) -> Iterator[int]:
+        start, self.start = self.start, 0
+        return itertools.islice(super().__iter__(), start, None)
+
+
+class ResumableLoader(DataLoader):
+    """The train loader, so that a resumed run sees the batches of the uninterrupted one, with or without workers.
+
+    * Its iterator starts at the first ``next``. Lightning creates it before it calls ``set_epoch`` (already in
+      ``configure_optimizers``, through ``trainer.estimated_stepping_batches``), and a loader with workers draws its
+      first indices at once: a run resumed at epoch e would otherwise train that epoch in the order of epoch 0.
+    * ``position`` is (epoch, batches handed out) of the current pass, which ``ClipDataModule.state_dict`` stores in
+      the checkpoint; ``resume_from`` set to it makes the pass over that epoch start after those batches (Lightning
+      would replay the epoch from its start)."""
+
+    position = (0, 0)
+    resume_from: tuple[int, int] | None = None
+
+    def __iter__(self) -> Iterator:
+        return self._batches()
+
+    def _batches(self) -> Iterator:
+        epoch = getattr(self.sampler, "epoch", 0)
+        resumable = isinstance(self.sampler, ResumableSampler)  # Lightning's overfit_batches swaps in its own
+        skip = self.resume_from[1] if resumable and self.resume_from and self.resume_from[0] == epoch else 0
+        self.resume_from = None
+        if skip:
+            self.sampler.start = skip * self.batch_size
+        self.position = (epoch, skip)
+        for batch in super().__iter__():
+            self.position = (epoch, self.position[1] + 1)
+            yield batch
 
 
 class ClipDataModule(LightningDataModule):
@@ -88,6 +129,8 @@ class ClipDataModule(LightningDataModule):
         self.splits = {"train": "train", "val": "val", "test": "test", **(splits or {})}
         self.datasets: dict[str, ClipDataset] = {}
         self.batch_size_per_device = batch_size
+        self._train_loader: ResumableLoader | None = None
+        self._train_resume: tuple[int, int] | None = None
 
     # ---------------------------------------------------------------- setup
     def prepare_data(self) -> None:
@@ -170,10 +213,10 @@ class ClipDataModule(LightningDataModule):
         return self._get("test")
 
     # ---------------------------------------------------------------- loaders
-    def _loader(self, dataset: ClipDataset, **sampling) -> DataLoader:
+    def _loader(self, dataset: ClipDataset, loader: type[DataLoader] = DataLoader, **sampling) -> DataLoader:
         h = self.hparams
         _, rank = self._world()
-        return DataLoader(
+        return loader(
             dataset,
             num_workers=h.num_workers,
             pin_memory=h.pin_memory,
@@ -185,13 +228,33 @@ class ClipDataModule(LightningDataModule):
         )
 
     def train_dataloader(self) -> DataLoader:
-        # The order of epoch e is a function of (seed, e) alone (Lightning calls set_epoch), also on one device,
-        # so a run resumed from a checkpoint sees exactly the batches the uninterrupted run would have seen.
         world_size, rank = self._world()
-        sampler = DistributedSampler(
+        sampler = ResumableSampler(
             self.train_set, num_replicas=world_size, rank=rank, shuffle=True, seed=self.hparams.seed
         )
-        return self._loader(self.train_set, batch_size=self.batch_size_per_device, sampler=sampler)
+        loader = self._loader(self.train_set, ResumableLoader, batch_size=self.batch_size_per_device, sampler=sampler)
+        loader.resume_from, self._train_resume = self._train_resume, None
+        self._train_loader = loader
+        return loader
+
+    # ---------------------------------------------------------------- checkpoint state
+    def state_dict(self) -> dict:
+        """Where the train loader is (Lightning stores it in every checkpoint): a mid-epoch resume continues there."""
+        return {"train_position": list(self._train_loader.position)} if self._train_loader is not None else {}
+
+    def load_state_dict(self, state: dict) -> None:
+        if "train_position" not in state:
+            return
+        try:
+            epoch, batches = (int(v) for v in state["train_position"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(
+                f"the checkpoint's ClipDataModule.train_position is not [epoch, batches]: {state['train_position']!r}"
+            ) from err
+        if self._train_loader is not None:  # strategies that restore after setting up have built it already
+            self._train_loader.resume_from = (epoch, batches)
+        else:
+            self._train_resume = (epoch, batches)
 
     def _stream_loader(self, dataset: ClipDataset) -> DataLoader:
         world_size, rank = self._world()
