@@ -190,7 +190,7 @@ def test_the_train_loader_follows_the_epoch_set_after_its_iterator_and_resumes_m
     datamodule = build_datamodule(cfg)
     loader = datamodule.train_dataloader()
     loader.sampler.set_epoch(1)
-    epoch_1 = list(loader.sampler)
+    epoch_1 = [i for _, i in loader.sampler]
     assert _order(loader, 1) == epoch_1 != _order(loader, 0)
     seen = _order(loader, 1, batches=2)
     state = datamodule.state_dict()
@@ -200,6 +200,23 @@ def test_the_train_loader_follows_the_epoch_set_after_its_iterator_and_resumes_m
     loader = resumed.train_dataloader()
     assert seen + _order(loader, 1) == epoch_1
     assert _order(loader, 1) == epoch_1  # the skip applies to the resumed pass only
+
+
+def test_a_samples_augmentation_depends_on_its_epoch_not_on_the_workers_or_a_resume(make_cfg):
+    def images(workers: int, epoch: int, state: dict | None = None) -> dict[int, torch.Tensor]:
+        datamodule = build_datamodule(make_cfg("train", ["data.augment=true", f"data.num_workers={workers}"]))
+        datamodule.load_state_dict(state or {})
+        loader = datamodule.train_dataloader()
+        pass_ = iter(loader)
+        loader.sampler.set_epoch(epoch)
+        return {int(i): img for batch in pass_ for i, img in zip(batch["sample_index"], batch["img"])}
+
+    plain, workers = images(0, 1), images(2, 1)
+    assert plain.keys() == workers.keys() and all(torch.equal(plain[i], workers[i]) for i in plain)
+    resumed = images(2, 1, {"train_position": [1, 2]})
+    assert 0 < len(resumed) < len(plain) and all(torch.equal(resumed[i], plain[i]) for i in resumed)
+    other_epoch = images(0, 2)
+    assert not any(torch.equal(other_epoch[i], plain[i]) for i in plain)
 
 
 def test_ctrl_c_finishes_the_step_saves_and_says_where(straight, tiny_world, tmp_path, make_cfg):

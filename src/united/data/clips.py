@@ -29,7 +29,8 @@ class ClipDataset(Dataset):
     """Per-sample dicts of the batch contract for one split of ``source``.
 
     ``image_hw=None`` keeps the stored image size. ``with_images=False`` leaves out ``img`` (``ego2img`` is
-    still given) for passes that only need targets. ``augment`` turns on the photometric jitter (train only).
+    still given) for passes that only need targets. ``augment`` turns on the photometric jitter (train only), drawn
+    from (seed, epoch, sample): a sample's jitter does not depend on the loader's workers or on a resume.
     ``bev_range`` / ``perception_range`` are (x_min, x_max, y_min, y_max) in metres in the ego frame."""
 
     def __init__(
@@ -54,7 +55,7 @@ class ClipDataset(Dataset):
         self.with_images, self.augment = with_images, augment
         self.targets = TargetBuilder(bev_range, perception_range, max_agents, max_map)
         self.jitter = PhotometricJitter()
-        self.rng = np.random.default_rng(seed)  # re-seeded per DataLoader worker by worker_init_fn
+        self.seed = seed
         self.windows, self.scene_lengths = self._build_windows()
 
     @property
@@ -107,12 +108,15 @@ class ClipDataset(Dataset):
             future=[load(scene, j, False) for j in range(index + 1, index + 1 + self.n_future)],
         )
 
-    def __getitem__(self, i: int) -> dict:
+    def __getitem__(self, key: int | tuple[int, int]) -> dict:
+        """``key``: a sample index, or (epoch, sample index) as the train sampler gives them (for the jitter)."""
+        epoch, i = key if isinstance(key, tuple) else (0, key)
         scene, index = self.windows[i]
         frames = [self.source.load_frame(scene, j, self.with_images) for j in range(index - self.n_hist, index + 1)]
         current = frames[-1]
+        jitter = self.jitter.draw(np.random.default_rng((self.seed, epoch, i))) if self.augment else None
         return {
-            **self._frame_inputs(frames),
+            **self._frame_inputs(frames, jitter),
             **self.targets(current),
             "frame_valid": np.ones(len(frames), bool),  # windows always hold the full history
             "scene_start": self.scene_start(i),
@@ -121,7 +125,7 @@ class ClipDataset(Dataset):
             "sample_index": i,
         }
 
-    def _frame_inputs(self, frames: list[Frame]) -> dict[str, np.ndarray]:
+    def _frame_inputs(self, frames: list[Frame], jitter: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """img (T,V,3,H,W), ego2img (T,V,4,4), ego2global (T,4,4), timestamp (T,), image_hw."""
         hw = self.image_hw or tuple(frames[-1].cameras.image_size)
         out = {
@@ -131,10 +135,9 @@ class ClipDataset(Dataset):
             "image_hw": hw,
         }
         if self.with_images:
-            factors = self.jitter.draw(self.rng) if self.augment else None
             img = np.empty((len(frames), frames[-1].cameras.num_views, 3, *hw), np.float32)  # (T, V, 3, H, W)
             for t, frame in enumerate(frames):
-                normalize_images(resize_images(self._images(frame), hw), factors, out=img[t])
+                normalize_images(resize_images(self._images(frame), hw), jitter, out=img[t])
             out["img"] = img
         return out
 

@@ -43,13 +43,14 @@ def seed_worker(worker_id: int) -> None:
 
 
 class ResumableSampler(DistributedSampler):
-    """A DistributedSampler whose next pass can start ``start`` samples into the epoch (a mid-epoch resume)."""
+    """A DistributedSampler of (epoch, sample index) keys (``ClipDataset`` draws a sample's jitter from them) whose
+    next pass can start ``start`` samples into the epoch (a mid-epoch resume)."""
 
     start = 0
 
-    def __iter__(self) -> Iterator[int]:
-        start, self.start = self.start, 0
-        return itertools.islice(super().__iter__(), start, None)
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        start, self.start, epoch = self.start, 0, self.epoch
+        return ((epoch, i) for i in itertools.islice(super().__iter__(), start, None))
 
 
 class ResumableLoader(DataLoader):
