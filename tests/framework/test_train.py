@@ -11,9 +11,11 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
+from lightning.pytorch.trainer.states import TrainerFn
 
 from tests.agents import navsim_standins
 from tests.conftest import ROOT, compose_cfg, tiny_overrides
@@ -21,6 +23,7 @@ from tests.fixtures import b2d_fixture, navsim_fixture, nuscenes_fixture
 from united.eval import evaluate
 from united.runtime import DatasetUnavailableError, RunDirectoryError, build_datamodule, build_trainer
 from united.train import train
+from united.utils.callbacks import LastCheckpoint
 from united.utils.checkpoint import CheckpointMismatchError, load_checkpoint
 
 
@@ -231,6 +234,16 @@ def test_sigterm_saves_and_says_where(tiny_world, tmp_path):
     proc, last = _interrupted(tiny_world, tmp_path, "SIGTERM", step=1)
     assert f"SIGTERM: the training state at step 2 is saved in {last}" in proc.stdout, proc.stderr[-2000:]
     assert torch.load(last, weights_only=True)["global_step"] == 2
+
+
+def test_an_interrupt_before_the_first_step_says_nothing_was_saved(tmp_path, capsys):
+    callback = LastCheckpoint(tmp_path / "checkpoints")
+    trainer = SimpleNamespace(state=SimpleNamespace(fn=TrainerFn.FITTING), global_step=0, is_global_zero=True)
+    callback.on_exception(trainer, None, KeyboardInterrupt())
+    assert "Ctrl-C: no training step completed, nothing saved" in capsys.readouterr().out
+    assert not (tmp_path / "checkpoints").exists()
+    with pytest.raises(ValueError, match=r"every_n_train_steps must be a positive integer or null, got 0"):
+        LastCheckpoint(tmp_path, every_n_train_steps=0)
 
 
 def test_a_run_dir_holding_another_run_is_refused_unless_resumed_or_overwritten(make_cfg):
