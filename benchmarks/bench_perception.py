@@ -6,7 +6,8 @@ config is composed with only the data root and the learning rate overridden. The
 trained on every step (AdamW, constant lr, backbone at the config's lr multiplier). Evaluation streams each clip
 as the validation loop does, its history frame first (scene start), then the clip's frame with the memory bank
 carried, through ``UniTeD.predict`` into the project's ``DetectionMAP(classes="present")`` and ``MapAP``: as
-evaluated (DDIM + ARS from noise) and as one pass at t = 0 from the clean anchors.
+evaluated (DDIM + ARS from noise), without ARS, as one pass at t = 0 from the noisy start, and as one pass at t = 0
+from the clean anchors (`INFERENCE`): the gaps say which part of the inference loses what the training learned.
 
 Diagnostic modes: ``--freeze-backbone`` (untrained image features computed once: the decoder alone learns);
 ``--free-queries`` (no decoder: one free latent per clip and query feeds the last block's heads, so only the heads,
@@ -70,17 +71,35 @@ def history_frame(batch: dict, k: int) -> dict:
     return out
 
 
+# name -> (start, DDIM steps, ARS): the validation path first, then what each of its parts costs
+INFERENCE = {
+    "as evaluated": ("noisy", None, True),
+    "ARS off": ("noisy", None, False),
+    "noisy, 1 pass": ("noisy", 1, True),
+    "t=0 clean": ("clean", 1, True),
+}
+
+
 @contextmanager
-def clean_single_pass(net):
-    """Inference as one decoder pass at t = 0 from the clean anchors (the training path at its lowest level)."""
-    init_sample, steps = net.diffusion.init_sample, net.diffusion.inference_steps
-    net.diffusion.init_sample = lambda prior, *args, **kwargs: prior
-    net.diffusion.set_timesteps(1)
+def inference(net, start: str, steps: int | None, ars: bool):
+    """Inference from the noisy (truncated) or clean anchors, with `steps` DDIM passes (None: the config's) and ARS
+    on or off; steps=1 is one decoder pass at t = 0, the training path at its lowest level."""
+    init_sample, default_steps, thresholds = (
+        net.diffusion.init_sample,
+        net.diffusion.inference_steps,
+        net.ars.thresholds,
+    )
+    if start == "clean":
+        net.diffusion.init_sample = lambda prior, *args, **kwargs: prior
+    net.diffusion.set_timesteps(steps or default_steps)
+    if not ars:
+        net.ars.thresholds = dict.fromkeys(thresholds, 0.0)
     try:
         yield
     finally:
         net.diffusion.init_sample = init_sample
-        net.diffusion.set_timesteps(steps)
+        net.diffusion.set_timesteps(default_steps)
+        net.ars.thresholds = thresholds
 
 
 @torch.no_grad()
@@ -191,23 +210,29 @@ def main() -> None:
     if args.free_queries:
         return free_queries(net, batch, args)
     opt = optimizer(cfg, net)
-    print("as evaluated: DDIM + ARS from noise (the validation path); t=0 clean: one pass at t = 0 from the anchors")
     print(
-        "| step | loss | det/cls | det/box | map/cls | map/pts | det mAP | det NDS | map mAP "
-        "| det mAP t=0 clean | det NDS t=0 clean | map mAP t=0 clean | s |"
+        "as evaluated: DDIM + ARS from noise (the validation path); ARS off: the same without Anchor Refresh; "
+        "noisy, 1 pass: one pass at t = 0 from the noisy start; t=0 clean: one pass at t = 0 from the anchors"
     )
-    print("|" + "---|" * 13)
+    names = list(INFERENCE)
+    print(
+        "| step | loss | det/cls | det/box | map/cls | map/pts | det NDS | "
+        + " | ".join(f"det mAP {n} | map mAP {n}" for n in names)
+        + " | s |"
+    )
+    print("|" + "---|" * (8 + 2 * len(names)))
     start, shown = time.time(), {}
     for step in range(args.steps + 1):
         if step % args.every == 0:
-            scores = evaluate(net, batch, args.seed)
-            with clean_single_pass(net):
-                clean = evaluate(net, batch, args.seed)
+            scores = {}
+            for name, setting in INFERENCE.items():
+                with inference(net, *setting):
+                    scores[name] = evaluate(net, batch, args.seed)
             print(
                 f"| {step} | "
                 + " | ".join(f"{shown.get(k, float('nan')):.3f}" for k in LOSS_COLUMNS)
-                + " | "
-                + " | ".join(f"{r[k]:.3f}" for r in (scores, clean) for k in ("det/mAP", "det/NDS", "map/mAP"))
+                + f" | {scores['as evaluated']['det/NDS']:.3f} | "
+                + " | ".join(f"{scores[n][k]:.3f}" for n in names for k in ("det/mAP", "map/mAP"))
                 + f" | {time.time() - start:.0f} |",
                 flush=True,
             )
