@@ -14,7 +14,8 @@ paper's ratios (RTX 4090) where the backbone dominates, as at the paper's 640x35
 Decoder efficiency: the step's FLOPs (torch.utils.flop_counter), the fp32 matmul peak of this machine (a 2048^2
 matmul in the same run), and the matmul ops' own share (profiler self time of addmm / mm / bmm / SDPA against
 their FLOPs). `--baseline REV` builds the model package of git revision REV beside the working tree's (same seed,
-same inputs) and times the two decoder steps interleaved, round by round, with the end-to-end rounds of both.
+same inputs) and times the two decoder steps interleaved, round by round, with the end-to-end rounds of both. The
+backbone is timed in the same rounds as the decoder steps, so the step / backbone ratio is per round.
 
     .venv/bin/python benchmarks/bench_model.py --image-hw 176 320 --repeats 5
     .venv/bin/python benchmarks/bench_model.py --baseline HEAD~1 --repeats 5
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+import os
 import re
 import statistics
 import subprocess
@@ -224,7 +226,7 @@ def interleaved_ms(fns: dict, warmup: int, repeats: int) -> dict[str, list[float
             fns[name]()
             times[name].append((time.perf_counter() - start) * 1e3)
         print(
-            f"  decoder step round {r + 1}: " + ", ".join(f"{n} {t[-1]:.0f}" for n, t in times.items()) + " ms",
+            f"  round {r + 1}: " + ", ".join(f"{n} {t[-1]:.0f}" for n, t in times.items()) + " ms",
             flush=True,
         )
     return times
@@ -237,6 +239,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     parser.add_argument("--baseline", default=None, metavar="REV", help="also time the model package of git REV")
+    parser.add_argument("--no-end-to-end", action="store_true", help="skip the 1/2/5-step predict latencies")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -254,8 +257,13 @@ def main() -> None:
     results, efficiency = {}, {}
     with torch.inference_mode():
         img = rigs["current"].current["img"]
-        results["backbone + FPN / frame"] = median_ms("backbone", lambda: model.extract(img), args.warmup, args.repeats)
-        steps = interleaved_ms({name: rig.step for name, rig in rigs.items()}, args.warmup, args.repeats)
+        steps = interleaved_ms(
+            {"backbone": lambda: model.extract(img)} | {name: rig.step for name, rig in rigs.items()},
+            args.warmup,
+            args.repeats,
+        )
+        backbone_rounds = steps.pop("backbone")
+        results["backbone + FPN / frame"] = statistics.median(backbone_rounds)
         for name, times in steps.items():
             results[f"decoder / denoising step ({name})"] = statistics.median(times)
         peak = matmul_peak_gflops()
@@ -272,6 +280,7 @@ def main() -> None:
         end_to_end = {
             name: end_to_end_ms(rig.model, rig.current, rig.memory, (1, 2, 5), args.warmup, args.repeats)
             for name, rig in rigs.items()
+            if not args.no_end_to_end
         }
 
     print(f"\n| quantity | CPU ms (median of {args.repeats}) |\n|---|---|")
@@ -281,7 +290,10 @@ def main() -> None:
         for n, ms in e2e.items():
             print(f"| end-to-end frame latency, {n} step{'s' if n > 1 else ''} ({name}) | {ms:.1f} |")
     backbone = results["backbone + FPN / frame"]
-    print(f"\nfp32 matmul peak (2048^2, this run): {peak:.0f} GFLOP/s")
+    print(f"\nfp32 matmul peak (2048^2, this run): {peak:.0f} GFLOP/s; load average {os.getloadavg()[0]:.1f}")
+    for name, times in steps.items():
+        ratios = [d / b for d, b in zip(times, backbone_rounds)]
+        print(f"decoder step / backbone ({name}): {statistics.median(ratios):.3f} (per-round median)")
     print("\n| decoder step | ms | / backbone | GFLOP | % of peak | matmul GFLOP | matmul % of peak in its own time |")
     print("|---|---|---|---|---|---|---|")
     for name, e in efficiency.items():
@@ -298,6 +310,8 @@ def main() -> None:
             f"\ncurrent / baseline decoder step: {statistics.median(steps['current']) / statistics.median(base):.2f}"
             f" (per-round median {statistics.median(ratios):.2f})"
         )
+    if not end_to_end:
+        return
     print("\n| ratio | " + " | ".join(f"{name} (CPU)" for name in end_to_end) + " | paper (RTX 4090) |")
     print("|---|" + "---|" * len(end_to_end) + "---|")
     for n in (2, 5):
