@@ -1,5 +1,6 @@
 """Keypoints read the pixels the synthetic renderer drew them at: the model's projection follows the data's pixel
-convention (integer pixel coordinates are pixel centres, src/united/data/transforms.py) into every view and level."""
+convention (integer pixel coordinates are pixel centres, src/united/data/transforms.py) in every view; the FPN
+levels share it, as a location in [0, 1] reads every level (`bilinear_gather`)."""
 
 from __future__ import annotations
 
@@ -13,24 +14,19 @@ from united.model.deform_attn import MultiViewFeatures, bilinear_gather, project
 from united.model.keypoints import box_keypoints
 
 
-def read(images: torch.Tensor, ego2img: torch.Tensor, points: torch.Tensor, levels: int = 1) -> torch.Tensor:
-    """The spatial attention's read of `images` (V, C, H, W) at ego points (P, 3), pooled into `levels` FPN-like
-    levels (2x2 area pooling per level) -> (V, P, levels, C), zero where a point is outside a view."""
-    feats = [images]
-    for _ in range(levels - 1):
-        feats.append(torch.nn.functional.avg_pool2d(feats[-1], 2))
-    views = MultiViewFeatures.build(feats, ego2img[None], tuple(images.shape[-2:]))
-    loc, valid = project_keypoints(points[None, :, None], ego2img[None], tuple(images.shape[-2:]))
+def read(images: torch.Tensor, ego2img: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """The spatial attention's read (`project_keypoints` + `bilinear_gather`) of `images` (V, C, H, W) at ego points
+    (P, 3) -> (V, P, C), zero where a point is outside a view."""
+    hw = tuple(images.shape[-2:])
+    views = MultiViewFeatures.build([images], ego2img[None], hw)
+    loc, valid = project_keypoints(points[None, :, None], ego2img[None], hw)
     loc, valid = loc[0, :, :, 0], valid[0, :, :, 0]  # (V, P, 2), (V, P)
     v, p = valid.shape
-    out = images.new_zeros(v, p, levels, images.shape[1])
-    for lvl in range(levels):
-        weights = torch.zeros(v * p, levels, 1)
-        weights[:, lvl] = 1.0
-        image = torch.arange(v).repeat_interleave(p)
-        got = bilinear_gather(views.rows, views.level_shapes, views.level_start, image, loc.reshape(-1, 2), weights)
-        out[:, :, lvl] = got.view(v, p, -1) * valid[..., None]
-    return out
+    image = torch.arange(v).repeat_interleave(p)
+    got = bilinear_gather(
+        views.rows, views.level_shapes, views.level_start, image, loc.reshape(-1, 2), torch.ones(v * p, 1, 1)
+    )
+    return got.view(v, p, -1) * valid[..., None]
 
 
 def test_a_point_reads_the_pixel_it_projects_to_in_every_view():
@@ -47,13 +43,13 @@ def test_a_point_reads_the_pixel_it_projects_to_in_every_view():
     for view in range(cams.num_views):
         ray = k_inv[view] @ np.array([*pixel, 1.0]) * 12.0  # 12 m deep in camera `view`
         point = torch.tensor(cam2ego[view, :3, :3] @ ray + cam2ego[view, :3, 3], dtype=torch.float32)
-        got = read(images, ego2img, point[None])[view, 0, 0, 0]
+        got = read(images, ego2img, point[None])[view, 0, 0]
         assert abs(float(got) - 1.0) < 1e-4, f"view {view}: the point reads {float(got):.3f} of its pixel"
 
 
 def test_box_keypoints_read_their_box_colour_in_the_rendered_views(tiny_world):
     """Every nearby GT box's centre keypoint, projected by the model, reads the box's class colour in the stored
-    rendered images, at the image and at two coarser levels (nothing is resized: images are stored at 32 x 64)."""
+    rendered images (32 x 64, not resized)."""
     source = SyntheticSource(tiny_world["root"])
     checked, hits = 0, 0
     for scene in source.scenes("train"):
@@ -66,7 +62,7 @@ def test_box_keypoints_read_their_box_colour_in_the_rendered_views(tiny_world):
             centre = box_keypoints(boxes[None, near])[0, :, 0]  # (N, 3) the fixed centre keypoint
             images = torch.tensor(frame.cameras.images, dtype=torch.float32).permute(0, 3, 1, 2)
             ego2img = torch.tensor(frame.cameras.ego2img, dtype=torch.float32)
-            colour = read(images, ego2img, centre)[..., 0, :]  # (V, N, 3) at the image level
+            colour = read(images, ego2img, centre)  # (V, N, 3)
             seen = colour.abs().sum(-1) > 0
             want = torch.tensor(CLASS_COLOURS[frame.agents.labels[near.numpy()]])  # (N, 3)
             cosine = torch.nn.functional.cosine_similarity(colour, want[None].expand_as(colour), dim=-1)
