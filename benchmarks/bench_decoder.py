@@ -27,10 +27,11 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "model"))
+from omegaconf import OmegaConf  # noqa: E402
 from test_united import COUNTS, make_anchors, make_batch, paradigm_kwargs, paradigm_specs  # noqa: E402
 
-from bench_model import load_baseline  # noqa: E402
-from united.model import UniTeD, get_preset  # noqa: E402
+from bench_model import ROOT, build, load_baseline  # noqa: E402
+from united.model import UniTeD  # noqa: E402
 
 
 def median_time(fn, repeats: int) -> float:
@@ -55,11 +56,11 @@ def cpu_default_batch(batch: int, frames: int, views: int = 6, hw: tuple[int, in
 
 def versus_baseline(revs: list[str], repeats: int, batch: int, frames: int) -> None:
     data = cpu_default_batch(batch, frames)
-    counts = get_preset("cpu")["anchor_counts"]
+    counts = dict(OmegaConf.load(ROOT / "conf" / "anchors" / "synthetic.yaml").counts)  # the CPU default's
     steps = {}
     for name, cls in [("current", UniTeD)] + [(f"baseline {rev}", load_baseline(rev)) for rev in revs]:
         torch.manual_seed(0)
-        model = cls.from_preset("cpu", anchors=make_anchors(counts))
+        model = build(cls, "cpu", make_anchors(counts))
 
         def step(model=model):
             model.zero_grad()
@@ -106,8 +107,8 @@ def main() -> None:
     for name, spec in paradigm_specs().items():
         torch.manual_seed(0)
         kw = paradigm_kwargs(*spec)
-        kw["memory"]["topk"] = {"agent": 4, "map": 2, "plan": 2}
-        model = UniTeD.from_preset("cpu", anchors=make_anchors(COUNTS), num_views=2, image_hw=(32, 64), **kw)
+        kw["memory_topk"] = {"agent": 4, "map": 2, "plan": 2}
+        model = build(UniTeD, "cpu", make_anchors(COUNTS), num_views=2, image_hw=(32, 64), **kw)
 
         def step():
             model.zero_grad()
@@ -118,7 +119,7 @@ def main() -> None:
             t = model.sample_t(args.batch, "cpu")
             frame = model.frame_inputs(batch, model.extract(batch["img"][:, -1:])[0], -1)
             blocks, _ = model.decode_pass(model.clean_or_noisy(args.batch, t), t, frame, None)
-        priors = {k: model.anchor(k) for k in model.plan_tasks}
+        priors = {k: model.anchor(k) for k in model.tasks}
         loss_s = median_time(lambda: model.criterion(blocks, batch, priors), args.repeats)
         rows.append((name, spec, step_s, loss_s))
     ref = dict((r[0], r[2]) for r in rows)["unitd"]  # = Table 4 ID 4

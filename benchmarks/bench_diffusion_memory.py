@@ -4,15 +4,19 @@ Run: .venv/bin/python benchmarks/bench_diffusion_memory.py
 """
 
 import time
+from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
+from united.model.ars import AnchorRefresh
 from united.model.diffusion import TruncatedDiffusion
-from united.model.sampler import PAPER_THRESHOLDS, AnchorRefresh
+from united.model.tasks import TASKS
 from united.model.temporal import MemoryBank, TemporalTransition
 
 C, B, REPEATS = 256, 1, 50
 N = {"agent": (900, (11,)), "map": (100, (20, 2)), "plan": (24, (8, 2))}
+CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
 def timed(fn) -> float:
@@ -26,7 +30,8 @@ def timed(fn) -> float:
 def main() -> None:
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    diffusion, ars = TruncatedDiffusion(), AnchorRefresh(PAPER_THRESHOLDS)
+    tau = OmegaConf.load(CONF / "ars" / "paper.yaml")
+    diffusion, ars = TruncatedDiffusion(), AnchorRefresh({k: tau[TASKS[k].ars_key] for k in N})
     x = {k: torch.randn(B, n, *s).flatten(2) for k, (n, s) in N.items()}
 
     def denoise():  # both ARS steps [10 -> 0 -> clean] for every task
@@ -34,7 +39,8 @@ def main() -> None:
             for task, x_t in x.items():
                 ars.step(diffusion, x_t, x_t, torch.rand(x_t.shape[:2]), x_t, t, diffusion.prev_timestep(t), task)
 
-    bank = MemoryBank(C, queue_len=3)
+    topk = OmegaConf.load(CONF / "model" / "net" / "paper.yaml").memory_topk
+    bank = MemoryBank(C, {k: topk[k] for k in N}, {k: s for k, (_, s) in N.items()}, 3, "ttm", ("agent",), 0.5)
     queries = {k: torch.randn(B, n, C) for k, (n, _) in N.items()}
     anchors = {k: torch.randn(B, n, *s) for k, (n, s) in N.items()}
     scores = {k: torch.rand(B, n) for k, (n, _) in N.items()}

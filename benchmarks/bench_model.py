@@ -40,6 +40,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from united.model.united import UniTeD
+from united.utils.instantiate import build_network
 
 ROOT = Path(__file__).resolve().parents[1]
 MATMUL_OPS = (
@@ -145,6 +146,14 @@ def end_to_end_ms(
     return {n: statistics.median(v) for n, v in times.items()}
 
 
+def build(cls, net: str, anchors: dict, **kwargs) -> torch.nn.Module:
+    """The network of conf/model/net/<net>.yaml for the current class, a baseline's from its revision's preset
+    registry (``from_preset``); both with the 3-frame memory queue that registry gave."""
+    if cls is UniTeD:
+        return build_network(anchors, net, overrides=["data.n_hist=3"], **kwargs)
+    return cls.from_preset(net, anchors=anchors, **kwargs)
+
+
 def load_baseline(rev: str):
     """The UniTeD class of `src/united/model` at git revision `rev`: the package is copied into a temporary folder
     as `united_baseline_<rev>` with its imports rewritten, so the versions run side by side in this process."""
@@ -200,7 +209,7 @@ class Rig:
 
     def __init__(self, cls, hw: tuple[int, int]):
         torch.manual_seed(0)
-        self.model = cls.from_preset("paper", anchors=synthetic_anchors(np.random.default_rng(0)), image_hw=hw).eval()
+        self.model = build(cls, "paper", synthetic_anchors(np.random.default_rng(0)), image_hw=hw).eval()
         model, views = self.model, self.model.num_views
         self.memory, self.hw = model.new_memory(), hw
         batch = make_batch(views, hw, 0)

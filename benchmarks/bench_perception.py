@@ -165,7 +165,7 @@ def free_queries(net, batch: dict, args) -> None:
     start = time.time()
     for step in range(args.steps + 1):
         out = dec._heads(heads, last, refs, latents, [torch.zeros_like(q) for q in latents])
-        losses = net.criterion([out], batch, {k: net.anchor(k) for k in net.plan_tasks})
+        losses = net.criterion([out], batch, {k: net.anchor(k) for k in net.tasks})
         if step % args.every == 0:
             with torch.no_grad():
                 r = scored(net.perception_outputs(out), batch)

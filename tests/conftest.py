@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 # tiny world: 4 scenes (2 train / 1 val / 1 test) x 14 frames, 6 views of 32x64
 TINY = {"scenes": 4, "frames": 14, "seed": 0, "rig": "nuscenes6", "image_size": (32, 64)}
-TINY_COUNTS = {"agent": 8, "map": 6, "plan": 4, "path": 4, "traj6": 4}
+TINY_COUNTS = {"agent": 8, "map": 6, "plan": 4, "path": 4, "traj": 4}
 
 
 @pytest.fixture(scope="session")

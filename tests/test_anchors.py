@@ -11,8 +11,9 @@ from hydra.errors import InstantiationException
 from omegaconf import OmegaConf
 
 from tests.fixtures import navsim_fixture as nav
-from united.anchors import AnchorError, build_anchors, coverage, kmeans
+from united.anchors import build_anchors, coverage, kmeans
 from united.data.schema import Agents, Cameras, EgoFuture, EgoState, Frame, MapData
+from united.model.priors import AnchorError
 
 CENTRES = np.array([[10.0, 0.0, 0.5], [-20.0, 8.0, 1.0], [30.0, -15.0, 0.0]])
 
@@ -82,7 +83,7 @@ def test_coverage_is_mean_nearest_distance():
 
 
 def test_build_anchors_files_encoding_and_report(tmp_path):
-    counts = {"agent": 3, "map": 2, "plan": 2, "path": 1, "traj6": 2}
+    counts = {"agent": 3, "map": 2, "plan": 2, "path": 1, "traj": 2}
     out = build_anchors(ClusteredSource(), "train", counts, tmp_path)
     agent = np.load(tmp_path / "agent.npy")
     assert agent.shape == (3, 11)
@@ -93,7 +94,7 @@ def test_build_anchors_files_encoding_and_report(tmp_path):
     assert plan.shape == (2, 8, 2)
     np.testing.assert_allclose(sorted(plan[:, -1, 0]), [8.0, 32.0], atol=1e-4)  # the two speed modes
     assert np.load(tmp_path / "map.npy").shape == (2, 20, 2) and np.load(tmp_path / "path.npy").shape == (1, 20, 2)
-    assert np.load(tmp_path / "traj6.npy").shape == (2, 6, 2)
+    assert np.load(tmp_path / "traj.npy").shape == (2, 6, 2)
     report = json.loads((tmp_path / "anchors_report.json").read_text())
     assert report["plan"]["num_gt"] == 40 and report["plan"]["coverage_m"] == pytest.approx(0.0, abs=1e-4)
     assert report["path"]["coverage_m"] == pytest.approx(0.0, abs=1e-4)
@@ -106,7 +107,7 @@ def test_too_few_ground_truth_is_a_clear_error(tmp_path):
         build_anchors(ClusteredSource(), "train", {"plan": 50}, tmp_path)
     with pytest.raises(ValueError, match=r"counts\.plan = 3 .* \(2 distinct\)"):  # k-means++ would give NaN
         build_anchors(ClusteredSource(), "train", {"plan": 3}, tmp_path)
-    with pytest.raises(ValueError, match="unknown kinds"):
+    with pytest.raises(ValueError, match="unknown tasks"):
         build_anchors(ClusteredSource(), "train", {"plans": 1}, tmp_path)
 
 
@@ -119,7 +120,7 @@ def test_cli_with_a_hydra_config(tmp_path):
     )
     (conf / "anchors.yaml").write_text(
         "defaults:\n  - data: navsim_fixture\n  - _self_\n"
-        f"out_dir: {tmp_path / 'out'}\ncounts: {{agent: 2, map: 0, plan: 2, path: 0, traj6: 1}}\n"
+        f"out_dir: {tmp_path / 'out'}\ncounts: {{agent: 2, map: 0, plan: 2, path: 0, traj: 1}}\n"
         "file_name: '{kind}_{count}.npy'\n"
     )
     root = Path(__file__).resolve().parents[1]
@@ -162,7 +163,7 @@ def _network(data_dir: Path, overrides: list[str]):
 
 
 def test_an_anchor_count_override_is_used_or_refused_never_ignored(tmp_path):
-    counts = {"agent": 3, "map": 2, "plan": 2, "path": 1, "traj6": 2}
+    counts = {"agent": 3, "map": 2, "plan": 2, "path": 1, "traj": 2}
     build_anchors(
         ClusteredSource(), "train", counts, tmp_path / "anchors" / "synthetic", file_name="{kind}_{count}.npy"
     )

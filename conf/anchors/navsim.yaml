@@ -1,6 +1,6 @@
 # k-means anchors of navsim at the paper's counts (python -m united.anchors data=navsim anchors=navsim)
 name: navsim
-counts: {agent: 900, map: 100, plan: 24, path: 12, traj6: 12}
+counts: {agent: 900, map: 100, plan: 24, path: 12, traj: 12}
 files:
   agent: ${paths.data_dir}/anchors/${anchors.name}/agent_${anchors.counts.agent}.npy
   map: ${paths.data_dir}/anchors/${anchors.name}/map_${anchors.counts.map}.npy

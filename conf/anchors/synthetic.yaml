@@ -1,6 +1,6 @@
 # k-means anchors of the synthetic world at the CPU preset's counts (python -m united.anchors anchors=synthetic)
 name: synthetic
-counts: {agent: 48, map: 24, plan: 16, path: 8, traj6: 8}
+counts: {agent: 48, map: 24, plan: 16, path: 8, traj: 8}
 # each file carries its count: anchors.counts.plan=8 needs plan_8.npy (`python -m united.anchors
 # anchors.counts.plan=8` builds it beside the others) and is refused, naming the counts there, until it exists
 files:

@@ -1,6 +1,6 @@
 # k-means anchors of the synthetic world at the paper's counts (900 / 100 / 24) (python -m united.anchors data=synthetic anchors=synthetic_paper)
 name: synthetic_paper
-counts: {agent: 900, map: 100, plan: 24, path: 12, traj6: 12}
+counts: {agent: 900, map: 100, plan: 24, path: 12, traj: 12}
 files:
   agent: ${paths.data_dir}/anchors/${anchors.name}/agent_${anchors.counts.agent}.npy
   map: ${paths.data_dir}/anchors/${anchors.name}/map_${anchors.counts.map}.npy

@@ -4,4 +4,4 @@ defaults:
   - _self_
 _target_: united.systems.NavsimSystem
 pdm_version: v1
-score_workers: 1
+score_workers: 1  # PDM scoring processes per rank (fork); raise on machines with spare cores

@@ -1,17 +1,17 @@
-"""K-means anchors from a training split's ground truth (``python -m united.anchors data=<dataset>``), and the
-checking loader the model reads them with.
+"""K-means anchors from a training split's ground truth (``python -m united.anchors data=<dataset>``).
 
-Writes ``agent`` (Na, 11), ``map`` (Nm, 20, 2), ``plan`` (Np, 8, 2), ``path`` (Npath, 20, 2) and ``traj6``
-(Ntraj, 6, 2) ``.npy`` files and ``anchors_report.json`` (coverage: mean distance from each GT to its nearest
-anchor). A count of 0 skips that kind (e.g. ``map`` for a source without maps). The CLI names each file after its
-count (``plan_16.npy``), so the anchors of several counts sit side by side and ``conf/anchors/*.yaml`` picks the
-file of ``anchors.counts.<kind>``: a count without its file is refused by ``load_anchor``, never replaced by another.
+Writes one ``.npy`` file per task of ``united.model.tasks.TASKS`` (``agent`` (Na, 11), ``map`` (Nm, 20, 2), ``plan``
+(Np, 8, 2), ``path`` (Npath, 20, 2), ``traj`` (Ntraj, 6, 2)) and ``anchors_report.json`` (coverage: mean distance
+from each GT to its nearest anchor). A count of 0 skips that task (e.g. ``map`` for a source without maps). The CLI
+names each file after its count (``plan_16.npy``), so the anchors of several counts sit side by side and
+``conf/anchors/*.yaml`` picks the file of ``anchors.counts.<task>``: a count without its file is refused by
+``united.model.priors.load_anchor``, never replaced by another.
 
-Choices (the paper is silent):
-* agent anchors cluster box centres (x, y, z) within 55 m BEV distance, as SparseDrive; each anchor carries
+Choices (the paper is silent); what a task clusters is its ``TaskSpec.anchor_gt``:
+* box anchors cluster box centres (x, y, z) within 55 m BEV distance, as SparseDrive; each anchor carries
   the mean log size (w, l, h) of its cluster's members, yaw 0 (sin 0, cos 1, as Sparse4D) and zero velocity;
 * map anchors cluster the polylines resampled to 20 points (40-d vectors, driving order as stored);
-* trajectories cluster the full (x, y) sequences: plan = 8 poses x 0.5 s, traj6 = the first 6 poses, path =
+* trajectories cluster the full (x, y) sequences: plan = 8 poses x 0.5 s, traj = the first 6 poses, path =
   the 20 m path at 1 m; only samples whose targets are fully valid enter;
 * fewer distinct GT samples than anchors is an error (sampling with replacement would only duplicate anchors,
   k-means++ would draw NaN centres).
@@ -21,79 +21,18 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 from pathlib import Path
 
 import hydra
 import numpy as np
-import torch
 from hydra.utils import instantiate
 from scipy.cluster.vq import kmeans2
 
-from united.data.geometry import resample_polyline
-from united.data.schema import Frame, FrameSource
+from united.data.schema import FrameSource
+from united.model.priors import AnchorError, load_anchor  # noqa: F401  (the model of earlier revisions imports them here)
+from united.model.tasks import TASKS
 
 log = logging.getLogger(__name__)
-AGENT_RANGE_M = 55.0
-MAP_POINTS = 20
-KINDS = ("agent", "map", "plan", "path", "traj6")
-COUNTED_NAME = re.compile(r"(?P<kind>.+)_(?P<count>\d+)\.npy")  # plan_16.npy: 16 plan anchors
-
-
-class AnchorError(ValueError):
-    """An anchor prior that cannot be used; the message names the task, the file and what is wrong."""
-
-
-def load_anchor(task: str, source) -> torch.Tensor:
-    """A task's anchor prior (N, ...) from an array or a `.npy` path, checked before any model is built: numeric,
-    at least one anchor, finite, and as many anchors as a counted file name (``plan_16.npy``) says."""
-    where, expected = f"anchors of task {task!r}", None
-    if isinstance(source, (str, Path)):
-        path = Path(source)
-        counted = COUNTED_NAME.fullmatch(path.name)
-        if not path.is_file():
-            raise FileNotFoundError(_missing_anchor(task, path, counted))
-        where, expected = f"anchor file {path} (task {task!r})", counted and int(counted["count"])
-        try:
-            source = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, EOFError) as err:
-            raise AnchorError(f"{where}: not a readable .npy array ({err})") from err
-        if not isinstance(source, np.ndarray):
-            raise AnchorError(f"{where}: an .npz archive, not a single .npy array")
-    a = np.asarray(source)
-    if a.dtype.kind not in "fiu":
-        raise AnchorError(f"{where}: expected a numeric array, got dtype {a.dtype}")
-    if a.ndim < 2 or len(a) == 0:
-        raise AnchorError(f"{where}: shape {a.shape} holds no anchors (expected (N, ...) with N >= 1)")
-    bad = ~np.isfinite(a.reshape(len(a), -1)).all(1)
-    if bad.any():
-        raise AnchorError(
-            f"{where}: {int(bad.sum())} of {len(a)} anchors hold NaN or inf (first: anchor "
-            f"{int(bad.argmax())}); rebuild them with `python -m united.anchors`"
-        )
-    if expected is not None and len(a) != expected:
-        raise AnchorError(
-            f"{where}: holds {len(a)} anchors, its name says {expected}; rebuild it with "
-            f"`python -m united.anchors anchors.counts.{counted['kind']}={expected}`"
-        )
-    return torch.as_tensor(a, dtype=torch.float32)
-
-
-def _missing_anchor(task: str, path: Path, counted: re.Match | None) -> str:
-    """The refusal for an absent anchor file; for a counted name it names the count option and the cached counts."""
-    if not counted:
-        return (
-            f"anchor file for task {task!r} not found: {path}; build it with "
-            f"`python -m united.anchors anchors={path.parent.name}`"
-        )
-    kind, count = counted["kind"], counted["count"]
-    cached = sorted(p.name for p in path.parent.glob(f"{kind}_*.npy") if COUNTED_NAME.fullmatch(p.name))
-    have = f"{path.parent} has {', '.join(cached)}" if cached else f"{path.parent} has no {kind} anchors"
-    return (
-        f"anchors.counts.{kind}={count}: no anchor file {path} for task {task!r} ({have}); build it with "
-        f"`python -m united.anchors anchors={path.parent.name} anchors.counts.{kind}={count}` (k-means over the "
-        f"training split, cached beside the others) or choose a count that is there"
-    )
 
 
 def kmeans(data: np.ndarray, k: int, seed: int = 0, iters: int = 50) -> np.ndarray:
@@ -112,42 +51,21 @@ def coverage(gt: np.ndarray, anchors: np.ndarray, points: int = 1) -> float:
 
 
 def collect(source: FrameSource, split: str, max_frames: int | None = None) -> dict[str, np.ndarray]:
-    """Ground truth of every frame of ``split`` (no images), per anchor kind."""
-    gt: dict[str, list] = {k: [] for k in (*KINDS, "agent_size")}
+    """Ground truth of every frame of ``split`` (no images), per task (its ``TaskSpec.anchor_gt``)."""
+    gt: dict[str, list] = {task: [] for task in TASKS}
     seen = 0
     for scene in source.scenes(split):
         for i in range(source.num_frames(scene)):
-            _add(gt, source.load_frame(scene, i, with_images=False))
+            frame = source.load_frame(scene, i, with_images=False)
+            for task, spec in TASKS.items():
+                gt[task].append(spec.anchor_gt(frame))
             seen += 1
             if max_frames and seen >= max_frames:
                 break
         if max_frames and seen >= max_frames:
             break
     log.info("anchors: %d frames of split '%s' from %s", seen, split, source.name)
-    shapes = {
-        "agent": (3,),
-        "agent_size": (3,),
-        "map": (MAP_POINTS, 2),
-        "plan": (8, 2),
-        "path": (20, 2),
-        "traj6": (6, 2),
-    }
-    return {k: np.asarray(v, np.float64).reshape(-1, *shapes[k]) for k, v in gt.items()}
-
-
-def _add(gt: dict[str, list], f: Frame) -> None:
-    b = f.agents.boxes
-    near = np.hypot(b[:, 0], b[:, 1]) < AGENT_RANGE_M
-    gt["agent"] += list(b[near, :3])
-    gt["agent_size"] += list(np.log(np.maximum(b[near][:, [4, 3, 5]], 1e-3)))  # log w, l, h
-    gt["map"] += [resample_polyline(line, MAP_POINTS) for line in f.map.lines if len(line) > 1]
-    fut = f.ego_future
-    if fut.valid.all():
-        gt["plan"].append(fut.poses[:, :2])
-    if fut.valid[:6].all():
-        gt["traj6"].append(fut.poses[:6, :2])
-    if fut.path_valid.all():
-        gt["path"].append(fut.path)
+    return {task: np.concatenate(rows) if rows else np.zeros((0, 1)) for task, rows in gt.items()}
 
 
 def agent_anchors(xyz: np.ndarray, log_size: np.ndarray, k: int, seed: int) -> np.ndarray:
@@ -160,6 +78,15 @@ def agent_anchors(xyz: np.ndarray, log_size: np.ndarray, k: int, seed: int) -> n
     return out
 
 
+def cluster(task: str, data: np.ndarray, k: int, seed: int) -> tuple[np.ndarray, float]:
+    """``k`` anchors of ``task`` from its ground-truth rows, and their coverage."""
+    if TASKS[task].box:  # rows: centre x, y, z and log w, l, h
+        anchors = agent_anchors(data[:, :3], data[:, 3:], k, seed)
+        return anchors, coverage(data[:, :3], anchors[:, :3])
+    anchors = kmeans(data.reshape(len(data), -1), k, seed).reshape(k, *data.shape[1:])
+    return anchors, coverage(data, anchors, points=data.shape[1])
+
+
 def build_anchors(
     source: FrameSource,
     split: str,
@@ -169,11 +96,11 @@ def build_anchors(
     max_frames: int | None = None,
     file_name: str = "{kind}.npy",
 ) -> dict[str, np.ndarray]:
-    """Cluster the GT of ``split`` into ``counts[kind]`` anchors per kind, write the .npy files (named by
-    ``file_name``, with ``{kind}`` and ``{count}``) and add them to the report (keyed by file name)."""
-    unknown = set(counts) - set(KINDS)
+    """Cluster the GT of ``split`` into ``counts[task]`` anchors per task, write the .npy files (named by
+    ``file_name``, with ``{kind}`` the task and ``{count}``) and add them to the report (keyed by file name)."""
+    unknown = set(counts) - set(TASKS)
     if unknown:
-        raise ValueError(f"anchors: option counts has unknown kinds {sorted(unknown)} (known: {KINDS})")
+        raise ValueError(f"anchors: option counts has unknown tasks {sorted(unknown)} (known: {tuple(TASKS)})")
     gt = collect(source, split, max_frames)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -189,12 +116,7 @@ def build_anchors(
                 f"{len(data)} ground-truth samples for '{kind}' ({distinct} distinct); lower "
                 f"counts.{kind}"
             )
-        if kind == "agent":
-            anchors[kind] = agent_anchors(data, gt["agent_size"], k, seed)
-            cov = coverage(data, anchors[kind][:, :3])
-        else:
-            anchors[kind] = kmeans(data.reshape(len(data), -1), k, seed).reshape(k, *data.shape[1:])
-            cov = coverage(data, anchors[kind], points=data.shape[1])
+        anchors[kind], cov = cluster(kind, data, k, seed)
         name = file_name.format(kind=kind, count=k)
         np.save(out_dir / name, anchors[kind].astype(np.float32))
         report[name.removesuffix(".npy")] = {"count": k, "num_gt": len(data), "coverage_m": cov}

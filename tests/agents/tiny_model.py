@@ -9,7 +9,7 @@ import torch
 from omegaconf import OmegaConf
 
 from united.agents.model import ModelPlanner
-from united.model import UniTeD
+from united.utils.instantiate import build_network
 
 HW = (32, 64)
 
@@ -28,9 +28,8 @@ def build_planner(flavour: str, views: int) -> ModelPlanner:
         if flavour == "trajectory"
         else {"path": forward(4, 20, 1.0), "traj": forward(4, 6, 4.0)}
     )
-    net = UniTeD.from_preset(
-        "cpu",
-        anchors=anchors,
+    net = build_network(
+        anchors,
         planning_flavour=flavour,
         dim=32,
         num_blocks=1,
@@ -38,6 +37,7 @@ def build_planner(flavour: str, views: int) -> ModelPlanner:
         num_views=views,
         image_hw=HW,
         backbone={"name": "resnet10t"},
-        memory={"topk": {k: 2 for k in anchors}},
+        memory={"queue_len": 3},
+        memory_topk={k: 2 for k in anchors},
     )
     return ModelPlanner(SimpleNamespace(net=net), OmegaConf.create({"data": {"image_hw": list(HW)}}))

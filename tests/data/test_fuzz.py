@@ -17,11 +17,11 @@ import pytest
 import torch
 
 from tests.fixtures import b2d_fixture, navsim_fixture, nuscenes_fixture
-from united.anchors import AnchorError, load_anchor
 from united.data.schema import SchemaError
 from united.data.synthetic import SyntheticSource, storage
 from united.data.synthetic.__main__ import main as generate
 from united.model.matching import hungarian
+from united.model.priors import AnchorError, load_anchor
 from united.utils.checks import NonFiniteLossError
 
 TINY = ["--scenes", "3", "--frames", "4", "--image-size", "16", "32"]

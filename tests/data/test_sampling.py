@@ -57,7 +57,7 @@ def test_memory_bank_rows_follow_the_streams_through_a_shrink():
     sizes = [len(b) for b in sampler]
     assert sizes[0] == slots and sizes[-1] < sizes[0]  # the case under test: the batch shrinks at the end
     topk, shapes, dim = {"agent": 1}, {"agent": (11,)}, 4
-    bank = MemoryBank(dim, topk, shapes, queue_len=2, box_tasks=("agent",))
+    bank = MemoryBank(dim, topk, shapes, 2, "ttm", box_tasks=("agent",), frame_interval=0.5)
     prev = {}
     checked = 0
     for step, batch in enumerate(sampler):

@@ -7,8 +7,10 @@ import copy
 import os
 from pathlib import Path
 
+import hydra
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 import united
 from tests.conftest import CONF, compose_cfg
@@ -161,3 +163,20 @@ def test_a_copied_checkpoint_loads_and_predicts_without_the_training_machines_fi
     val = build_datamodule(make_cfg("train"), stage="validate").val_set
     plan = system.net.predict(collate_clips([val[0]]))["plan"]["traj"]
     assert plan.shape == (1, 8, 3) and torch.isfinite(plan).all()
+
+
+@pytest.mark.parametrize("net", ["cpu", "paper"])
+def test_a_checkpoint_of_the_retired_size_presets_loads_as_the_same_network(genuine, make_cfg, tmp_path, net):
+    """Configs stored before the presets moved to conf/model/net name ``UniTeD.from_preset`` with the preset's name
+    and only the keys the run set; they rebuild today's network of that name, and its weights load."""
+    cfg = make_cfg("train", [f"model/net={net}", "data.image_hw=[64,128]"] if net == "paper" else [])
+    current = resolved_config(cfg)
+    old = copy.deepcopy(current)
+    sizes = ("dim", "num_blocks", "num_heads", "num_levels", "memory_topk", "decoder")
+    old["model"]["net"] = {k: v for k, v in current["model"]["net"].items() if k not in sizes}
+    old["model"]["net"].update({"_target_": "united.model.UniTeD.from_preset", "name": net})
+    system = hydra.utils.instantiate(cfg.model)
+    torch.save({"state_dict": system.state_dict(), "united_config": old}, tmp_path / "old.ckpt")
+    assert OmegaConf.to_container(stored_config(read_checkpoint(tmp_path / "old.ckpt"), "old.ckpt")) == current
+    loaded, _ = united.load_checkpoint(tmp_path / "old.ckpt")
+    assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), system.state_dict().values()))

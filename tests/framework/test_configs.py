@@ -27,7 +27,7 @@ PAPER_ROWS = {
     "unitd": ("unified", "diffusion", "diffusion", "ttm", True),  # Table 4 ID 4 = Table 5 ID 4 = Table 6 ID 1
 }
 PAPER_TAU = {"agent": 0.30, "map": 0.45, "plan": 0.30}  # appendix "Inference Details"
-EXPERIMENTS = {  # name -> (system, net preset, cameras, history frames)
+EXPERIMENTS = {  # name -> (system, net config, cameras, history frames)
     "navsim_v1": ("NavsimSystem", "paper", 8, 3),
     "navsim_v2": ("NavsimSystem", "paper", 8, 3),
     "bench2drive": ("Bench2DriveSystem", "paper", 6, 3),
@@ -104,7 +104,7 @@ def test_identical_paper_rows_are_one_model(tmp_path):
 def test_experiments_hold_the_paper_settings(name, tmp_path):
     system, preset, cameras, n_hist = EXPERIMENTS[name]
     cfg = compose_cfg("train", [f"+experiment={name}"], tmp_path)
-    assert cfg.model._target_.endswith(system) and cfg.model.net.name == preset
+    assert cfg.model._target_.endswith(system) and cfg.hydra.runtime.choices["model/net"] == preset
     assert cfg.model.net.num_views == cameras and cfg.data.n_hist == n_hist == cfg.memory.queue_len
     assert list(cfg.data.image_hw) == [352, 640] and cfg.data.batch_size == 64 and cfg.trainer.max_epochs == 100
     assert cfg.backbone.name == "resnet34" and cfg.model.optimizer.lr == pytest.approx(4e-4)

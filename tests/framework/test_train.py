@@ -344,7 +344,7 @@ def test_experiment_fast_dev_run(make_cfg, tiny_world, tmp_path, experiment, dat
     a = tiny_world["anchors"]
     extra += [f"anchors.files.agent={a}/agent.npy", f"anchors.files.map={a}/map.npy"]
     if experiment == "bench2drive":
-        extra += [f"anchors.files.path={a}/path.npy", f"anchors.files.traj={a}/traj6.npy"]
+        extra += [f"anchors.files.path={a}/path.npy", f"anchors.files.traj={a}/traj.npy"]
     else:
         extra += [f"anchors.files.plan={a}/plan.npy"]
     if dataset:

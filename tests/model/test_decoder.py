@@ -3,8 +3,11 @@ masked attention, iterative refinement."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
+from omegaconf import OmegaConf
 from torch import nn
 
 from united.model.blocks import Attention, DecoderBlock, Tokens, modulate
@@ -13,6 +16,9 @@ from united.model.deform_attn import MultiViewFeatures
 from united.model.normalize import AnchorNormalizer
 
 C = 32
+PAPER_DECODER = OmegaConf.to_container(
+    OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "model" / "net" / "paper.yaml").decoder
+)
 
 
 class Spatial(nn.Module):
@@ -120,7 +126,9 @@ def agent_boxes(b, n):
 
 
 def tiny_decoder(tasks, **kw) -> UnifiedDiffusionDecoder:
+    """The paper network's decoder options (conf/model/net/paper.yaml) at tiny sizes."""
     torch.manual_seed(0)
+    options = {**PAPER_DECODER, "num_freqs": 2, **kw}
     return UnifiedDiffusionDecoder(
         tasks,
         AnchorNormalizer(),
@@ -130,8 +138,7 @@ def tiny_decoder(tasks, **kw) -> UnifiedDiffusionDecoder:
         num_views=1,
         num_levels=1,
         temporal=False,
-        num_freqs=2,
-        **kw,
+        **options,
     )
 
 

@@ -7,6 +7,7 @@ import torch
 from united.model.losses import UniTeDCriterion, gaussian_focal_loss, sigmoid_focal_loss
 from united.model.matching import hungarian, map_permutations, nearest_anchor
 from united.model.normalize import AnchorNormalizer, encode_box
+from united.model.tasks import flavour_tasks
 
 torch.manual_seed(0)
 
@@ -42,7 +43,7 @@ def map_batch(points, labels):
 
 
 def test_map_loss_is_invariant_to_gt_point_order():
-    crit = UniTeDCriterion(AnchorNormalizer(), {"plan": "plan"})
+    crit = UniTeDCriterion(AnchorNormalizer(), flavour_tasks("trajectory"))
     s = torch.linspace(-5, 5, 20)
     line = torch.stack([s, 0.1 * s**2], -1)
     angle = torch.linspace(0, 2 * torch.pi, 20)
@@ -50,23 +51,25 @@ def test_map_loss_is_invariant_to_gt_point_order():
     gt = torch.stack([line, ring])[None]
     labels = torch.tensor([[0, 1]])
     pred = {"logits": torch.randn(1, 3, 3), "anchor": torch.stack([line + 0.3, ring.roll(5, 0) * 1.1, line * 2])[None]}
-    base = crit.map(pred, map_batch(gt, labels))
+    base = crit.map("map", {"map": pred}, map_batch(gt, labels))
     ring_shifted = torch.cat([ring[7:19], ring[:7], ring[7:8]])
     for variant in (
         torch.stack([line.flip(0), ring]),
         torch.stack([line, ring_shifted]),
         torch.stack([line, ring_shifted.flip(0)]),
     ):
-        other = crit.map(pred, map_batch(variant[None], labels))
+        other = crit.map("map", {"map": pred}, map_batch(variant[None], labels))
         for k in base:
             torch.testing.assert_close(other[k], base[k])
     # an open line is *not* cyclic: shifting it changes the loss
     line_shifted = torch.stack([line.roll(5, 0), ring])[None]
-    assert not torch.allclose(crit.map(pred, map_batch(line_shifted, labels))["map/pts"], base["map/pts"])
+    assert not torch.allclose(
+        crit.map("map", {"map": pred}, map_batch(line_shifted, labels))["map/pts"], base["map/pts"]
+    )
 
 
 def test_detection_matching_and_padding_mask():
-    crit = UniTeDCriterion(AnchorNormalizer(), {"plan": "plan"})
+    crit = UniTeDCriterion(AnchorNormalizer(), flavour_tasks("trajectory"))
     gt_boxes = torch.tensor([[[10.0, 0, 0, 4, 2, 1.5, 0], [-10.0, 5, 0, 4, 2, 1.5, 0]]])
     vel = torch.zeros(1, 2, 2)
     batch = {
@@ -87,23 +90,23 @@ def test_detection_matching_and_padding_mask():
     padded["gt_agent_mask"] = torch.tensor([[True, True, False]])
     agent = {"logits": logits, "anchor": anchor, "quality": torch.zeros(1, 3, 2)}
     motion = {"trajs": torch.zeros(1, 3, 6, 12, 2), "logits": torch.zeros(1, 3, 6)}
-    a, p = crit.detection_and_motion(agent, motion, batch), crit.detection_and_motion(agent, motion, padded)
+    a, p = (crit.detection_and_motion("agent", {"agent": agent, "motion": motion}, gt) for gt in (batch, padded))
     for k in a:
         torch.testing.assert_close(a[k], p[k])
 
 
 def test_motion_best_mode_and_planning_winner_takes_all():
-    crit = UniTeDCriterion(AnchorNormalizer(), {"plan": "plan"})
+    crit = UniTeDCriterion(AnchorNormalizer(), flavour_tasks("trajectory"))
     anchors = torch.stack([torch.zeros(8, 2), torch.stack([torch.arange(1.0, 9), torch.zeros(8)], -1)])
     gt = torch.stack([torch.arange(1.0, 9) * 1.1, torch.zeros(8)], -1)[None]
     assert nearest_anchor(anchors[None], gt, torch.ones(1, 8, dtype=bool)).tolist() == [1]
     batch = {"gt_plan": torch.cat([gt, torch.zeros(1, 8, 1)], -1), "gt_plan_mask": torch.ones(1, 8, dtype=bool)}
     pred = {"logits": torch.tensor([[[0.0], [0.0]]]), "anchor": torch.stack([anchors[0] + 50, gt[0]])[None]}
-    out = crit.planning("plan", pred, anchors, batch, "plan")
+    out = crit.trajectory("plan", {"plan": pred}, batch, anchors)
     assert float(out["plan/reg"]) == 0.0  # L1 only on the winner (index 1), which is exact
     pred["logits"] = torch.tensor([[[-5.0], [5.0]]])
-    assert float(crit.planning("plan", pred, anchors, batch, "plan")["plan/cls"]) < float(out["plan/cls"])
+    assert float(crit.trajectory("plan", {"plan": pred}, batch, anchors)["plan/cls"]) < float(out["plan/cls"])
     # an all-invalid sample contributes nothing
     batch["gt_plan_mask"] = torch.zeros(1, 8, dtype=bool)
-    empty = crit.planning("plan", pred, anchors, batch, "plan")
+    empty = crit.trajectory("plan", {"plan": pred}, batch, anchors)
     assert float(empty["plan/reg"]) == 0.0 and float(empty["plan/cls"]) == 0.0

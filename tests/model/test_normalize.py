@@ -44,21 +44,21 @@ def test_documented_ranges_map_to_unit_interval(norm, task, lo, hi):
 def test_plan_matches_diffusiondrive_norm_odo(norm):
     pts = uniform([-1.2, -20.0], [55.7, 26.0], 200, seed=1).view(25, 8, 2)
     expected = torch.stack([2 * (pts[..., 0] + 1.2) / 56.9 - 1, 2 * (pts[..., 1] + 20) / 46 - 1], -1)
-    torch.testing.assert_close(norm.encode_plan(pts), expected, atol=1e-12, rtol=0)
-    torch.testing.assert_close(norm.decode_plan(norm.encode_plan(pts)), pts, atol=1e-12, rtol=0)
+    torch.testing.assert_close(norm.encode(pts, "plan"), expected, atol=1e-12, rtol=0)
+    torch.testing.assert_close(norm.decode(norm.encode(pts, "plan"), "plan"), pts, atol=1e-12, rtol=0)
 
 
-def test_float32_round_trips_and_named_methods(norm):
+def test_float32_round_trips(norm):
     g = torch.Generator().manual_seed(2)
     polylines, path, box11 = (
         torch.randn(4, 20, 20, 2, generator=g) * 10,
         torch.randn(3, 20, 2, generator=g) * 5,
         torch.randn(6, 900, 11, generator=g),
     )
-    torch.testing.assert_close(norm.decode_map(norm.encode_map(polylines)), polylines, atol=1e-5, rtol=0)
-    torch.testing.assert_close(norm.decode_path(norm.encode_path(path)), path, atol=1e-5, rtol=0)
-    torch.testing.assert_close(norm.decode_agent(norm.encode_agent(box11)), box11, atol=1e-5, rtol=0)
-    torch.testing.assert_close(norm.encode_agent(box11)[..., 6:8], box11[..., 6:8])  # sin/cos pass unchanged
+    torch.testing.assert_close(norm.decode(norm.encode(polylines, "map"), "map"), polylines, atol=1e-5, rtol=0)
+    torch.testing.assert_close(norm.decode(norm.encode(path, "path"), "path"), path, atol=1e-5, rtol=0)
+    torch.testing.assert_close(norm.decode(norm.encode(box11, "agent"), "agent"), box11, atol=1e-5, rtol=0)
+    torch.testing.assert_close(norm.encode(box11, "agent")[..., 6:8], box11[..., 6:8])  # sin/cos pass unchanged
 
 
 def test_bad_options_and_shapes_raise(norm):
@@ -67,8 +67,8 @@ def test_bad_options_and_shapes_raise(norm):
     with pytest.raises(ValueError, match="plan_range must be"):
         AnchorNormalizer(plan_range=(0.0, 1.0))
     with pytest.raises(ValueError, match="last dim must be 11"):
-        norm.encode_agent(torch.zeros(3, 10))
-    with pytest.raises(ValueError, match="unknown task 'lane'"):
+        norm.encode(torch.zeros(3, 10), "agent")
+    with pytest.raises(ValueError, match="unknown space 'lane'"):
         norm.encode(torch.zeros(3, 2), "lane")
 
 

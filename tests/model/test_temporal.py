@@ -87,6 +87,10 @@ N_QUERIES = {"agent": 5, "map": 3, "plan": 4}
 C = 8
 
 
+def make_bank(queue_len: int = 3, mode: str = "ttm", topk: dict = TOPK) -> MemoryBank:
+    return MemoryBank(C, topk, SHAPES, queue_len, mode, box_tasks=("agent",), frame_interval=0.5)
+
+
 def frame(value: float, batch: int = 2, seed: int = 0):
     """Queries filled with ``value`` + the query index, scores preferring the last queries."""
     g = torch.Generator().manual_seed(seed)
@@ -116,20 +120,20 @@ def push(bank, value, timestamp, t=5.0, ego2global=None, batch=2, seed=0):
 
 
 def test_topk_by_score_and_detached():
-    bank = MemoryBank(C, TOPK, SHAPES, queue_len=3)
+    bank = make_bank(3)
     q, a, s = frame(0.0)
     q["agent"].requires_grad_(True)
     s["agent"] = torch.tensor([[0.1, 0.9, 0.3, 0.8, 0.0], [0.5, 0.1, 0.2, 0.3, 0.4]])
     bank.push(q, a, s, torch.full((2,), 5.0), torch.zeros(2, dtype=torch.float64), identity())
     out = bank.read(identity(), torch.zeros(2, dtype=torch.float64))  # dt = 0: anchors unmoved
-    agent = out.slot_queries()[:, 0, out.task_slices["agent"], 0]  # (B, 2) query index + 0
+    agent = out.slot_queries()[:, 0, bank.task_slices["agent"], 0]  # (B, 2) query index + 0
     assert agent.tolist() == [[1.0, 3.0], [0.0, 4.0]]
     assert not out.queries.requires_grad
     torch.testing.assert_close(out.anchors["agent"][0, 0], a["agent"][0, [1, 3]])
 
 
 def test_queue_keeps_last_n_frames_in_order_with_dk_and_t():
-    bank = MemoryBank(C, TOPK, SHAPES, queue_len=3)
+    bank = make_bank(3)
     for i, ts in enumerate([0.0, 0.5, 1.0, 2.0]):  # a skipped frame between 1.0 and 2.0
         push(bank, 100.0 * i, ts, t=float(i + 1))
     out = bank.read(identity(), torch.full((2,), 2.5, dtype=torch.float64))
@@ -137,12 +141,11 @@ def test_queue_keeps_last_n_frames_in_order_with_dk_and_t():
     assert out.slot_queries()[0, :, 0, 0].tolist() == [304.0, 204.0, 104.0]  # most recent first; top agent = 4
     assert out.t_hist.tolist() == [[4.0, 3.0, 2.0]] * 2
     torch.testing.assert_close(out.dk, torch.tensor([[1.0, 3.0, 4.0]] * 2))
-    assert out.frame_index[0].tolist() == [0] * 4 + [1] * 4 + [2] * 4
     assert out.valid.all()
 
 
 def test_empty_slots_invalid_and_zero():
-    bank = MemoryBank(C, TOPK, SHAPES, queue_len=3)
+    bank = make_bank(3)
     empty = bank.read(identity(), torch.zeros(2, dtype=torch.float64))
     assert not empty.valid.any() and empty.queries.abs().sum() == 0 and empty.anchors["map"].shape == (2, 3, 1, 3, 2)
     push(bank, 7.0, 0.0)
@@ -152,7 +155,7 @@ def test_empty_slots_invalid_and_zero():
 
 
 def test_anchors_moved_into_current_ego_frame():
-    bank = MemoryBank(C, TOPK, SHAPES, queue_len=2)
+    bank = make_bank(2)
     hist_pose, cur_pose = pose_matrix(10.0, 5.0, 0.3), pose_matrix(18.0, 9.0, 0.3 + math.pi / 2)
     batch_pose = lambda p: torch.from_numpy(p)[None].expand(2, 4, 4)  # noqa: E731
     q, a = push(bank, 0.0, 0.0, ego2global=batch_pose(hist_pose))
@@ -176,7 +179,7 @@ def test_anchors_moved_into_current_ego_frame():
 
 
 def test_reset_all_and_per_sample():
-    bank = MemoryBank(C, TOPK, SHAPES, queue_len=3)
+    bank = make_bank(3)
     push(bank, 1.0, 0.0)
     push(bank, 2.0, 0.5)
     now = torch.full((2,), 1.0, dtype=torch.float64)
@@ -193,17 +196,17 @@ def test_reset_all_and_per_sample():
 
 
 def test_off_mode_batch_change_and_bad_input():
-    off = MemoryBank(C, TOPK, SHAPES, mode="off")
+    off = make_bank(mode="off")
     push(off, 1.0, 0.0)
     assert off.read(identity(), torch.zeros(2, dtype=torch.float64)) is None and len(off) == 0
-    bank = MemoryBank(C, TOPK, SHAPES)
+    bank = make_bank()
     push(bank, 1.0, 0.0)
     assert not bank.read(identity(3), torch.zeros(3, dtype=torch.float64)).valid.any()  # new stream layout
     with pytest.raises(ValueError, match="mode='fused'"):
-        MemoryBank(C, TOPK, SHAPES, mode="fused")
+        make_bank(mode="fused")
     q, a, s = frame(0.0, batch=3)
     with pytest.raises(ValueError, match="'map' has 3 queries < topk=4"):
-        MemoryBank(C, {**TOPK, "map": 4}, SHAPES).push(q, a, s, torch.zeros(3), torch.zeros(3), identity(3))
+        make_bank(topk={**TOPK, "map": 4}).push(q, a, s, torch.zeros(3), torch.zeros(3), identity(3))
     del q["plan"]
     with pytest.raises(ValueError, match="queries tasks"):
         bank.push(q, a, s, torch.zeros(3), torch.zeros(3), identity(3))
@@ -211,7 +214,7 @@ def test_off_mode_batch_change_and_bad_input():
 
 def test_shrinking_batch_keeps_the_first_rows_and_growth_clears():
     """The last partial batch of a streaming split keeps the first B' streams (SceneStreamSampler's layout)."""
-    bank = MemoryBank(C, TOPK, SHAPES, queue_len=3)
+    bank = make_bank(3)
     for i, ts in enumerate([0.0, 0.5]):
         q, a, s = frame(10.0 * i, batch=3, seed=i)
         q = {k: v + 1000.0 * torch.arange(3.0)[:, None, None] for k, v in q.items()}  # rows tell apart
@@ -226,7 +229,7 @@ def test_shrinking_batch_keeps_the_first_rows_and_growth_clears():
     after = bank.read(pose_now[:2], now[:2])  # the third stream ran out of scenes
     assert len(bank) == 2 and after.queries.shape[0] == 2
     assert after.valid[0, :8].all() and not after.valid[1].any()
-    for name in ("queries", "t_hist", "dk", "valid", "frame_index"):
+    for name in ("queries", "t_hist", "dk", "valid"):
         assert torch.equal(getattr(after, name), getattr(before, name)[:2]), name
     for task in TOPK:
         assert torch.equal(after.anchors[task], before.anchors[task][:2]), task

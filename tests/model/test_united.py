@@ -1,4 +1,4 @@
-"""UniTeD assembly: paradigm switches train end to end, the predict loop, streaming memory, presets."""
+"""UniTeD assembly: paradigm switches train end to end, the predict loop, streaming memory, the net configs."""
 
 from __future__ import annotations
 
@@ -12,10 +12,11 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
 
 from united.model import UniTeD
-from united.model.presets import get_preset
 from united.model.united import EGO_STATUS_SCALE, yaw_from_waypoints
+from united.utils.instantiate import build_network
 
 V, H, W = 2, 32, 64
 
@@ -118,7 +119,7 @@ def make_batch(B: int = 2, T: int = 2, num_views: int = V, seed: int = 0, flavou
     }
 
 
-# tiny sizes for speed; resnet10t instead of the preset's resnet18 (the B2D test keeps resnet18)
+# tiny sizes for speed over conf/model/net/cpu.yaml; resnet10t instead of its resnet18 (the B2D test keeps resnet18)
 @pytest.fixture(autouse=True, scope="module")
 def one_thread():
     """Tiny ops: one intra-op thread is faster (and less noisy) on the shared 2-core machine."""
@@ -138,14 +139,15 @@ TINY = {
     "decoder": {"attn_dropout": 0.0},
 }
 COUNTS = {"agent": 12, "map": 6, "plan": 6, "path": 4, "traj": 4}
-TOPK = {"topk": {"agent": 4, "map": 2, "plan": 2, "path": 2, "traj": 2}}
+TOPK = {"agent": 4, "map": 2, "plan": 2, "path": 2, "traj": 2}
+CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
 def tiny_model(flavour="trajectory", **kw) -> UniTeD:
     torch.manual_seed(0)
-    kw = {**TINY, **kw}
-    kw["memory"] = {**TOPK, **kw.get("memory", {})}
-    return UniTeD.from_preset("cpu", anchors=make_anchors(COUNTS, flavour=flavour), planning_flavour=flavour, **kw)
+    kw = {**TINY, "memory_topk": TOPK, **kw}
+    kw["memory"] = {"queue_len": 3, **kw.get("memory", {})}  # three slots: the streaming tests fill more than one
+    return build_network(make_anchors(COUNTS, flavour=flavour), planning_flavour=flavour, **kw)
 
 
 def assert_trains(model: UniTeD, batch: dict) -> dict:
@@ -159,7 +161,7 @@ def assert_trains(model: UniTeD, batch: dict) -> dict:
     return losses
 
 
-PARADIGM_DIR = Path(__file__).resolve().parents[2] / "conf" / "paradigm"
+PARADIGM_DIR = CONF / "paradigm"
 PRESETS = sorted(p.stem for p in PARADIGM_DIR.glob("*.yaml"))
 # not a paper row: the separate layout with diffused perception and the raw queue
 EXTRA_PARADIGMS = {"sep_diff_raw": ("separate", "diffusion", "diffusion", "raw", True)}
@@ -246,7 +248,7 @@ def test_separate_perception_reads_no_planning_history():
         x = model.clean_or_noisy(2, t)  # regression: the clean priors
         base, _ = model.decode_pass(x, t, frame, readout)
         q = readout.queries.clone().view(2, readout.num_slots, -1, model.dim)
-        q[:, :, readout.task_slices["plan"]] += 1.0
+        q[:, :, model.new_memory().task_slices["plan"]] += 1.0
         moved, _ = model.decode_pass(x, t, frame, dataclasses.replace(readout, queries=q.flatten(1, 2)))
     for task in ("agent", "map"):
         torch.testing.assert_close(moved[-1][task]["anchor"], base[-1][task]["anchor"])
@@ -278,10 +280,10 @@ def test_bench2drive_flavour_trains_and_predicts_path_and_speed():
     torch.testing.assert_close(plan["speed"], step.norm(dim=-1) / 0.5)
 
 
-def test_paper_preset_predict_shapes():
+def test_paper_net_predict_shapes():
     torch.manual_seed(0)
-    counts = get_preset("paper")["anchor_counts"]
-    model = UniTeD.from_preset("paper", anchors=make_anchors(counts), image_hw=(H, W)).eval()
+    counts = OmegaConf.load(CONF / "anchors" / "navsim.yaml").counts  # the paper's 900 / 100 / 24
+    model = build_network(make_anchors(counts), "paper", image_hw=(H, W)).eval()
     assert len(model.decoders) == 1 and len(model.decoders[0].blocks) == 6
     assert sum(model.num_anchors(t) for t in model.tasks) == 1024
     out = model.predict(make_batch(B=1, T=1, num_views=8))
@@ -390,19 +392,22 @@ def test_missing_anchor_file_names_path_and_tool(tmp_path):
     anchors = make_anchors(COUNTS)
     anchors["map"] = str(tmp_path / "nope.npy")
     with pytest.raises(FileNotFoundError, match=r"nope\.npy.*python -m united\.anchors"):
-        UniTeD.from_preset("cpu", anchors=anchors, **TINY)
+        build_network(anchors, **TINY)
     np.save(tmp_path / "map.npy", make_anchors(COUNTS)["map"])
     anchors["map"] = str(tmp_path / "map.npy")
-    assert UniTeD.from_preset("cpu", anchors=anchors, **TINY).num_anchors("map") == COUNTS["map"]
+    assert build_network(anchors, **TINY).num_anchors("map") == COUNTS["map"]
 
 
 def test_bad_options_are_rejected():
     with pytest.raises(ValueError, match="paradigm.layout"):
         tiny_model(paradigm={"layout": "stacked"})
     with pytest.raises(ValueError, match="planning_flavour"):
-        UniTeD.from_preset("cpu", anchors=make_anchors(COUNTS), planning_flavour="speed", **TINY)
+        build_network(make_anchors(COUNTS), planning_flavour="speed", **TINY)
     with pytest.raises(ValueError, match="refine_from"):
         tiny_model(refine_from="noise")
+    for missing, key in (("~model.net.memory_topk.map", "memory_topk.map"), ("~ars.map", "ars.map")):
+        with pytest.raises(ValueError, match=rf"{key} is missing"):  # no default stands in for the config
+            build_network(make_anchors(COUNTS), overrides=[missing], **TINY)
 
 
 def test_ego_speed_moves_the_planning_queries_comparably_to_the_command():

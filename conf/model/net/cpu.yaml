@@ -1,15 +1,15 @@
-# The UniTeD network from a size preset of united.model.presets (cpu | paper); every key below overrides it.
-_target_: united.model.UniTeD.from_preset
-_convert_: all
-name: cpu
-anchors: ${anchors.files}
-planning_flavour: trajectory
-backbone: ${backbone}
-diffusion: ${diffusion}
-paradigm: ${paradigm}
-memory: ${memory}
-ars: ${ars}
+# The CPU-sized UniTeD network of the synthetic default and the tests: the paper's network (paper.yaml) with
+# these sizes.
+defaults:
+  - paper
+  - _self_
+dim: 64
+num_blocks: 2
+num_heads: 4
 num_views: 6
-image_hw: ${data.image_hw}
-# the first decoder block refines each query's clean anchor (anchor) or the noisy x_t as DiffusionDrive (sample)
-refine_from: anchor
+num_levels: 3
+memory_topk: {agent: 16, map: 8, plan: 4, path: 4, traj: 4}
+decoder:
+  ffn_ratio: 2.0
+  num_freqs: 4
+  num_learnable_pts: 2

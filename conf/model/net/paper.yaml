@@ -1,7 +1,7 @@
-# The UniTeD network from a size preset of united.model.presets (cpu | paper); every key below overrides it.
-_target_: united.model.UniTeD.from_preset
+# The UniTeD network at the paper's size (Method / appendix: C = 256, L = 6, ResNet-34 FPN at 4 levels, 8 cameras);
+# the one home of its sizes. cpu.yaml holds the CPU preset's deltas to it.
+_target_: united.model.UniTeD
 _convert_: all
-name: paper
 anchors: ${anchors.files}
 planning_flavour: trajectory
 backbone: ${backbone}
@@ -9,7 +9,28 @@ diffusion: ${diffusion}
 paradigm: ${paradigm}
 memory: ${memory}
 ars: ${ars}
+dim: 256
+num_blocks: 6
+num_heads: 8
 num_views: 8
+num_levels: 4
 image_hw: ${data.image_hw}
+# queries per task carried to the next frames (at most the task's anchors): SparseDrive keeps 600 of its 900
+# detection and 33 of its 100 map instances; 6 of the 24 planning candidates is our choice (the paper is silent)
+memory_topk: {agent: 600, map: 33, plan: 6, path: 6, traj: 6}
+decoder:
+  ffn_ratio: 4.0
+  # sine frequencies per anchor coordinate of the anchor embedding (DiffusionDrive)
+  num_freqs: 8
+  # motion: modes x waypoints at 0.5 s (SparseDrive's 6 modes over 6 s)
+  motion_modes: 6
+  motion_horizon: 12
+  # keypoints (the paper is silent): learnable box points beside the 7 fixed ones (SparseDrive: 6); map points
+  # lifted to 3 heights with one learned offset each; waypoints at 2 heights without offsets
+  num_learnable_pts: 6
+  map_offsets: 1
+  map_heights: [-0.5, 0.0, 0.5]
+  plan_heights: [0.0, 0.5]
+  attn_dropout: 0.1
 # the first decoder block refines each query's clean anchor (anchor) or the noisy x_t as DiffusionDrive (sample)
 refine_from: anchor

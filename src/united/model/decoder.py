@@ -8,18 +8,12 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from united.data.schema import AGENT_CLASSES, MAP_CLASSES
 from united.model.blocks import DecoderBlock, Tokens, mlp
 from united.model.deform_attn import MultiViewFeatures, SpatialDeformableAttention
 from united.model.embedding import sinusoidal_encode
-from united.model.heads import DetectionHead, MotionHead, PointSetHead
-from united.model.keypoints import BoxKeypoints, PolylineKeypoints
-from united.model.normalize import AGENT_DIM, AnchorNormalizer, decode_box
-
-# planning groups: "plan" (NAVSIM trajectory), "path" and "traj" (Bench2Drive path + time-sampled trajectory)
-PLAN_TASKS = ("plan", "path", "traj")
-PERCEPTION_TASKS = ("agent", "map")
-NORMALIZER_TASK = {"agent": "agent", "map": "map", "plan": "plan", "path": "path", "traj": "plan"}
+from united.model.heads import MotionHead
+from united.model.normalize import AnchorNormalizer, decode_box
+from united.model.tasks import TASKS
 
 
 class AnchorEmbedding(nn.Module):
@@ -62,12 +56,14 @@ class KeypointAttention(nn.Module):
         super().__init__()
         self.keypoints = nn.ModuleDict(keypoints)
         self.deform = deform
+        self.box_tasks = frozenset(t for t in keypoints if TASKS[t].box)  # their keypoints read the decoded box
 
     def forward(self, h: torch.Tensor, anchors: dict[str, torch.Tensor], views: MultiViewFeatures) -> torch.Tensor:
         """h (B, N, C) with the tasks' queries in the order of `anchors` (task -> metric anchors) -> (B, N, C)."""
         hs = h.split([a.shape[1] for a in anchors.values()], dim=1)
         points = [
-            self.keypoints[t](decode_box(a)[0] if t == "agent" else a, h_t) for (t, a), h_t in zip(anchors.items(), hs)
+            self.keypoints[t](decode_box(a)[0] if t in self.box_tasks else a, h_t)
+            for (t, a), h_t in zip(anchors.items(), hs)
         ]
         return self.deform(h, points, views)
 
@@ -75,64 +71,67 @@ class KeypointAttention(nn.Module):
 class UnifiedDiffusionDecoder(nn.Module):
     """Decoder over a subset of tasks (all of them in the unified layout; perception or planning when separate).
 
-    tasks: task -> points per anchor ("agent" -> 11-d box, "map" -> polyline points, plan groups -> waypoints).
-    Keypoints: 7 fixed + learnable box points, map points lifted to `map_heights` with learned offsets, waypoints
-    at `plan_heights` (one PolylineKeypoints per planning group, so both Bench2Drive groups are served).
+    tasks: task -> points per anchor (a box task: its anchor dimension); every task's embedding, keypoints and
+    heads come from its `TaskSpec`. Keypoint options: `num_learnable_pts` learnable box points beside the 7 fixed
+    ones, map points lifted to `map_heights` with `map_offsets` learned offsets each, waypoints at `plan_heights`.
+    The motion head (`motion_modes` x `motion_horizon` waypoints) serves the task whose spec asks for it.
     """
 
     def __init__(
         self,
         tasks: dict[str, int],
         normalizer: AnchorNormalizer,
-        dim: int = 256,
-        num_blocks: int = 6,
-        num_heads: int = 8,
-        num_views: int = 6,
-        num_levels: int = 4,
-        temporal: bool = True,
-        ffn_ratio: float = 4.0,
-        num_freqs: int = 8,
-        motion_modes: int = 6,
-        motion_horizon: int = 12,
-        num_learnable_pts: int = 6,
-        map_offsets: int = 1,
-        map_heights=(-0.5, 0.0, 0.5),
-        plan_heights=(0.0, 0.5),
-        attn_dropout: float = 0.1,
+        *,
+        dim: int,
+        num_blocks: int,
+        num_heads: int,
+        num_views: int,
+        num_levels: int,
+        temporal: bool,
+        ffn_ratio: float,
+        num_freqs: int,
+        motion_modes: int,
+        motion_horizon: int,
+        num_learnable_pts: int,
+        map_offsets: int,
+        map_heights,
+        plan_heights,
+        attn_dropout: float,
     ):
         super().__init__()
-        unknown = set(tasks) - set(PERCEPTION_TASKS + PLAN_TASKS)
+        unknown = set(tasks) - set(TASKS)
         if unknown:
-            raise ValueError(f"UnifiedDiffusionDecoder: unknown tasks {sorted(unknown)}")
+            raise ValueError(f"UnifiedDiffusionDecoder: unknown tasks {sorted(unknown)}; the tasks are {sorted(TASKS)}")
         self.tasks = dict(tasks)
+        self.specs = {t: TASKS[t] for t in self.tasks}
         self.normalizer = normalizer
-        flat = {t: AGENT_DIM if t == "agent" else 2 * p for t, p in self.tasks.items()}
-        self.embed = nn.ModuleDict({t: AnchorEmbedding(d, dim, num_freqs) for t, d in flat.items()})
+        self.embed = nn.ModuleDict(
+            {t: AnchorEmbedding(spec.flat_dim(self.tasks[t]), dim, num_freqs) for t, spec in self.specs.items()}
+        )
         self.task_embed = nn.Embedding(len(self.tasks), dim)
-
-        def keypoints(task):
-            if task == "agent":
-                return BoxKeypoints(dim, num_learnable_pts)
-            if task == "map":
-                return PolylineKeypoints(dim, self.tasks[task], map_offsets, map_heights, 2.0)
-            return PolylineKeypoints(dim, self.tasks[task], 0, plan_heights, 2.0)
-
-        def heads(task):
-            if task == "agent":
-                return DetectionHead(dim, len(AGENT_CLASSES))
-            return PointSetHead(dim, len(MAP_CLASSES) if task == "map" else 1, self.tasks[task])
+        options = dict(
+            num_learnable_pts=num_learnable_pts,
+            map_offsets=map_offsets,
+            map_heights=map_heights,
+            plan_heights=plan_heights,
+        )
 
         def spatial():
             deform = SpatialDeformableAttention(dim, num_heads, num_levels, num_views, dropout=attn_dropout)
-            return KeypointAttention({t: keypoints(t) for t in self.tasks}, deform)
+            return KeypointAttention(
+                {t: s.keypoints(dim, self.tasks[t], **options) for t, s in self.specs.items()}, deform
+            )
 
         self.blocks = nn.ModuleList(
             DecoderBlock(dim, num_heads, spatial(), temporal, ffn_ratio) for _ in range(num_blocks)
         )
-        self.heads = nn.ModuleList(nn.ModuleDict({t: heads(t) for t in self.tasks}) for _ in self.blocks)
+        self.heads = nn.ModuleList(
+            nn.ModuleDict({t: s.head(dim, self.tasks[t]) for t, s in self.specs.items()}) for _ in self.blocks
+        )
+        self.motion_task = next((t for t, s in self.specs.items() if s.motion), None)
         self.motion = (
             nn.ModuleList(MotionHead(dim, motion_modes, motion_horizon) for _ in self.blocks)
-            if "agent" in self.tasks
+            if self.motion_task is not None
             else None
         )
         self.initialize_weights()
@@ -150,7 +149,7 @@ class UnifiedDiffusionDecoder(nn.Module):
 
     def embed_anchor(self, task: str, anchor: torch.Tensor) -> torch.Tensor:
         """Metric anchors (B, N, 11) or (B, N, P, 2) -> positional embedding (B, N, C)."""
-        u = self.normalizer.encode(anchor, NORMALIZER_TASK[task])
+        u = self.normalizer.encode(anchor, self.specs[task].space)
         return self.embed[task](u.flatten(2))
 
     def embed_anchors(self, anchors: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -181,9 +180,9 @@ class UnifiedDiffusionDecoder(nn.Module):
         network output is a comparable step for every task; the refined anchor is returned in metres."""
         out = {}
         for (t, a), q_t, pos_t in zip(anchors.items(), qs, poss):
-            space = NORMALIZER_TASK[t]
+            space = self.specs[t].space
             out[t] = self.heads[i][t](q_t, pos_t, self.normalizer.encode(a, space))
             out[t]["anchor"] = self.normalizer.decode(out[t]["anchor"], space)
-            if t == "agent":
+            if t == self.motion_task:
                 out["motion"] = self.motion[i](q_t, out[t]["anchor"])
         return out

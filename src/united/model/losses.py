@@ -64,35 +64,30 @@ class UniTeDCriterion(nn.Module):
 
     ``blocks``: one dict per decoder block with task entries ``agent`` {logits (B,Na,K), anchor (B,Na,11),
     quality (B,Na,2)}, ``motion`` {trajs (B,Na,M,12,2), logits (B,Na,M)}, ``map`` {logits (B,Nm,3), anchor
-    (B,Nm,20,2)} and one entry per planning group {logits (B,Np,1), anchor (B,Np,P,2)}.
+    (B,Nm,20,2)} and one entry per planning group {logits (B,Np,1), anchor (B,Np,P,2)}. Each task's loss is the
+    method its ``TaskSpec.loss`` names, called as ``loss(criterion, name, block, batch, prior)``.
     """
 
-    def __init__(
-        self, normalizer: AnchorNormalizer, plan_targets: dict[str, str], weights: dict[str, float] | None = None
-    ):
-        """plan_targets: planning group -> batch target ("plan" = gt_plan[..., :P, :2], "path" = gt_path)."""
+    def __init__(self, normalizer: AnchorNormalizer, tasks, weights: dict[str, float] | None = None):
+        """tasks: the model's TaskSpecs; a planning group's terms default to the weights of "plan"."""
         super().__init__()
         self.normalizer = normalizer
-        self.plan_targets = dict(plan_targets)
+        self.tasks = tuple(tasks)
         self.weights = {**DEFAULT_WEIGHTS, **(weights or {})}
-        for group in self.plan_targets:
-            for term in ("cls", "reg"):
-                self.weights.setdefault(f"{group}/{term}", self.weights[f"plan/{term}"])
+        for spec in self.tasks:
+            for term in ("cls", "reg") if not spec.perception else ():
+                self.weights.setdefault(f"{spec.name}/{term}", self.weights[f"plan/{term}"])
         self.register_buffer("box_reg_w", torch.tensor(BOX_REG_WEIGHTS), persistent=False)
         self.register_buffer("box_cost_w", torch.tensor(BOX_COST_WEIGHTS), persistent=False)
 
-    def forward(self, blocks: list[dict], batch: dict, plan_priors: dict[str, torch.Tensor]) -> dict:
-        """plan_priors: group -> (Np, P, 2) metric anchors (winner-takes-all by anchor)."""
+    def forward(self, blocks: list[dict], batch: dict, priors: dict[str, torch.Tensor]) -> dict:
+        """priors: task -> metric anchors (N, ...) (planning: winner-takes-all by anchor)."""
         terms: dict[str, torch.Tensor] = {}
         for out in blocks:
             parts = {}
-            if "agent" in out:
-                parts.update(self.detection_and_motion(out["agent"], out["motion"], batch))
-            if "map" in out:
-                parts.update(self.map(out["map"], batch))
-            for group, target in self.plan_targets.items():
-                if group in out:
-                    parts.update(self.planning(group, out[group], plan_priors[group], batch, target))
+            for spec in self.tasks:
+                if spec.name in out:  # the separate layout's decoders each output some of the tasks
+                    parts.update(spec.loss(self, spec.name, out, batch, priors[spec.name]))
             for k, v in parts.items():
                 terms[k] = terms.get(k, 0.0) + self.weights[k] * v
         terms["loss"] = sum(terms.values())
@@ -114,7 +109,9 @@ class UniTeDCriterion(nn.Module):
         b, rows, cols = (torch.cat(x).to(gt10.device) for x in zip(*idx))
         return b, rows, cols
 
-    def detection_and_motion(self, agent: dict, motion: dict, batch: dict) -> dict:
+    def detection_and_motion(self, name: str, out: dict, batch: dict, prior=None) -> dict:
+        """The box task's terms and, on its matched queries, the motion terms."""
+        agent, motion = out[name], out["motion"]
         b, rows, cols = self.match_agents(agent, batch)
         num_pos = max(len(b), 1)
         target_cls = torch.zeros_like(agent["logits"])
@@ -150,8 +147,9 @@ class UniTeDCriterion(nn.Module):
         }
 
     # ---------------------------------------------------------------- map
-    def map(self, pred: dict, batch: dict) -> dict:
+    def map(self, name: str, out: dict, batch: dict, prior=None) -> dict:
         """Hungarian on focal cost x 1 + normalised point L1 x 10 (min over GT orders); same terms as loss."""
+        pred = out[name]
         pts = self.normalizer.encode(pred["anchor"], "map")  # (B, Nm, 20, 2)
         gt_pts = self.normalizer.encode(batch["gt_map_points"], "map")
         target_cls = torch.zeros_like(pred["logits"])
@@ -170,16 +168,19 @@ class UniTeDCriterion(nn.Module):
         return {"map/cls": sigmoid_focal_loss(pred["logits"], target_cls) / num_pos, "map/pts": l1 / num_pos}
 
     # ---------------------------------------------------------------- planning
-    def planning(self, group: str, pred: dict, prior: torch.Tensor, batch: dict, target: str) -> dict:
+    def trajectory(self, name: str, out: dict, batch: dict, prior: torch.Tensor) -> dict:
+        """A trajectory group: its P anchor points against the first P poses of the planned future."""
+        P = prior.shape[1]
+        return self.planning(name, out[name], prior, batch["gt_plan"][:, :P, :2], batch["gt_plan_mask"][:, :P])
+
+    def path(self, name: str, out: dict, batch: dict, prior: torch.Tensor) -> dict:
+        return self.planning(name, out[name], prior, batch["gt_path"], batch["gt_path_mask"])
+
+    def planning(self, group: str, pred: dict, prior: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> dict:
         """Winner-takes-all by anchor: the prior nearest the GT is the positive; L1 (metres) on its prediction."""
-        num_points = prior.shape[1]
-        if target == "path":
-            gt, mask = batch["gt_path"], batch["gt_path_mask"]
-        else:
-            gt, mask = batch["gt_plan"][:, :num_points, :2], batch["gt_plan_mask"][:, :num_points]
-        if gt.shape[1] != num_points:
+        if gt.shape[1] != prior.shape[1]:
             raise ValueError(
-                f"planning group {group!r}: anchors have {num_points} points, target {target!r} has {gt.shape[1]}"
+                f"planning group {group!r}: anchors have {prior.shape[1]} points, its target has {gt.shape[1]}"
             )
         B = gt.shape[0]
         best = nearest_anchor(prior.expand(B, -1, -1, -1), gt, mask)  # (B,)

@@ -65,7 +65,7 @@ class AnchorNormalizer(nn.Module):
     DiffusionDrive's NAVSIM train-split extremes; the 20 m path spans x in [-2, 22], y in [-20, 20].
     """
 
-    TASKS = ("agent", "map", "plan", "path")
+    SPACES = ("agent", "map", "plan", "path")  # a task diffuses in one of them (TaskSpec.space)
 
     def __init__(
         self,
@@ -89,53 +89,25 @@ class AnchorNormalizer(nn.Module):
         self._register("plan", *_xy_bounds("plan_range", plan_range))
         self._register("path", *_xy_bounds("path_range", path_range))
 
-    def _register(self, task: str, lo: list[float], hi: list[float]) -> None:
+    def _register(self, space: str, lo: list[float], hi: list[float]) -> None:
         # persistent=False: the ranges come from the constructor (config), not from checkpoints
-        self.register_buffer(f"{task}_lo", torch.tensor(lo, dtype=torch.float64), persistent=False)
-        self.register_buffer(f"{task}_hi", torch.tensor(hi, dtype=torch.float64), persistent=False)
+        self.register_buffer(f"{space}_lo", torch.tensor(lo, dtype=torch.float64), persistent=False)
+        self.register_buffer(f"{space}_hi", torch.tensor(hi, dtype=torch.float64), persistent=False)
 
-    def _bounds(self, task: str, x: Tensor, op: str) -> tuple[Tensor, Tensor]:
-        if task not in self.TASKS:
-            raise ValueError(f"AnchorNormalizer.{op}: unknown task {task!r}; choose one of {self.TASKS}")
-        lo, hi = getattr(self, f"{task}_lo"), getattr(self, f"{task}_hi")
+    def _bounds(self, space: str, x: Tensor, op: str) -> tuple[Tensor, Tensor]:
+        if space not in self.SPACES:
+            raise ValueError(f"AnchorNormalizer.{op}: unknown space {space!r}; choose one of {self.SPACES}")
+        lo, hi = getattr(self, f"{space}_lo"), getattr(self, f"{space}_hi")
         if x.shape[-1] != lo.shape[0]:
-            raise ValueError(f"AnchorNormalizer.{op}({task!r}): last dim must be {lo.shape[0]}, got {tuple(x.shape)}")
+            raise ValueError(f"AnchorNormalizer.{op}({space!r}): last dim must be {lo.shape[0]}, got {tuple(x.shape)}")
         return lo.to(x.dtype), hi.to(x.dtype)  # constants kept in float64 so -1.2 stays exact for float64 inputs
 
-    def encode(self, x: Tensor, task: str) -> Tensor:
-        """Metric -> diffusion space for ``task`` (one of TASKS): [lo, hi] -> [-1, 1] per coordinate."""
-        lo, hi = self._bounds(task, x, "encode")
+    def encode(self, x: Tensor, space: str) -> Tensor:
+        """Metric -> diffusion ``space`` (one of SPACES): [lo, hi] -> [-1, 1] per coordinate."""
+        lo, hi = self._bounds(space, x, "encode")
         return 2.0 * (x - lo) / (hi - lo) - 1.0
 
-    def decode(self, u: Tensor, task: str) -> Tensor:
-        """Diffusion space -> metric for ``task``; the exact inverse of ``encode``."""
-        lo, hi = self._bounds(task, u, "decode")
+    def decode(self, u: Tensor, space: str) -> Tensor:
+        """Diffusion ``space`` -> metric; the exact inverse of ``encode``."""
+        lo, hi = self._bounds(space, u, "decode")
         return (u + 1.0) * (hi - lo) / 2.0 + lo
-
-    def encode_agent(self, box11: Tensor) -> Tensor:
-        """(..., 11) metric anchor -> (..., 11) diffusion space."""
-        return self.encode(box11, "agent")
-
-    def decode_agent(self, u: Tensor) -> Tensor:
-        return self.decode(u, "agent")
-
-    def encode_map(self, pts: Tensor) -> Tensor:
-        """(..., 20, 2) polyline points (metres) -> same shape in diffusion space."""
-        return self.encode(pts, "map")
-
-    def decode_map(self, u: Tensor) -> Tensor:
-        return self.decode(u, "map")
-
-    def encode_plan(self, pts: Tensor) -> Tensor:
-        """(..., K, 2) plan waypoints (metres) -> same shape in diffusion space."""
-        return self.encode(pts, "plan")
-
-    def decode_plan(self, u: Tensor) -> Tensor:
-        return self.decode(u, "plan")
-
-    def encode_path(self, pts: Tensor) -> Tensor:
-        """(..., 20, 2) ego path points (metres) -> same shape in diffusion space."""
-        return self.encode(pts, "path")
-
-    def decode_path(self, u: Tensor) -> Tensor:
-        return self.decode(u, "path")

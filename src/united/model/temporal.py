@@ -12,8 +12,6 @@ from united.model.embedding import timestep_embedding
 from united.model.normalize import COS_YAW, SIN_YAW, VX, VY, X, Z
 
 MEMORY_MODES = ("off", "raw", "ttm")  # off: no memory; raw: history fed as is; ttm: history aligned by the TTM
-DEFAULT_TOPK = {"agent": 600, "map": 33, "plan": 6}  # SparseDrive's 600 det / 33 map; plan k = 6 is our choice
-DEFAULT_ANCHOR_SHAPES = {"agent": (11,), "map": (20, 2), "plan": (8, 2)}
 
 
 class TemporalTransition(nn.Module):
@@ -77,16 +75,14 @@ class MemoryReadout:
     """History for the temporal cross-attention; slot i holds frame k-1-i (most recent first).
 
     Tokens are slot-major: slot i occupies [i * K_total, (i + 1) * K_total), and within a slot the tasks follow
-    ``task_slices``. ``queries.view(B, n, K_total, C)`` gives the TTM layout.
+    the order of ``anchors`` (``MemoryBank.task_slices``). ``queries.view(B, n, K_total, C)`` gives the TTM layout.
     """
 
     queries: Tensor  # (B, n * K_total, C), zero where not valid
     t_hist: Tensor  # (B, n) noise level of each slot (0 for empty slots)
     dk: Tensor  # (B, n) frame interval (t_cur - t_slot) / frame_interval, fractional (0 for empty slots)
-    frame_index: Tensor  # (B, n * K_total) long, the slot of each token
     valid: Tensor  # (B, n * K_total) bool, False for empty or reset slots
     anchors: dict[str, Tensor]  # task -> (B, n, K_task, *anchor_shape) metric anchors in the current ego frame
-    task_slices: dict[str, slice]  # token range of each task within one slot
 
     @property
     def num_slots(self) -> int:
@@ -131,15 +127,17 @@ class MemoryBank:
     def __init__(
         self,
         dim: int,
-        topk: dict[str, int] | None = None,
-        anchor_shapes: dict[str, tuple[int, ...]] | None = None,
-        queue_len: int = 3,
-        mode: str = "ttm",
-        box_tasks: tuple[str, ...] = ("agent",),
-        frame_interval: float = 0.5,
+        topk: dict[str, int],
+        anchor_shapes: dict[str, tuple[int, ...]],
+        queue_len: int,
+        mode: str,
+        box_tasks: tuple[str, ...],
+        frame_interval: float,
     ):
-        self.topk = dict(DEFAULT_TOPK if topk is None else topk)
-        self.anchor_shapes = {k: tuple(v) for k, v in (anchor_shapes or DEFAULT_ANCHOR_SHAPES).items()}
+        """topk: task -> queries kept per frame; anchor_shapes: task -> one anchor's shape; box_tasks: the tasks
+        whose anchors are 11-d boxes (moved with their velocity); frame_interval: seconds per frame step."""
+        self.topk = dict(topk)
+        self.anchor_shapes = {k: tuple(v) for k, v in anchor_shapes.items()}
         if mode not in MEMORY_MODES:
             raise ValueError(f"MemoryBank: mode={mode!r}; choose one of {MEMORY_MODES}")
         if set(self.topk) != set(self.anchor_shapes):
@@ -156,10 +154,6 @@ class MemoryBank:
             self.task_slices[task], start = slice(start, start + k), start + k
         self._frames: deque[_Frame] = deque(maxlen=queue_len)  # index 0 = most recent
         self._dtype = self._anchor_dtype = torch.float32  # dtypes of the empty slots before the first push
-
-    @property
-    def use_ttm(self) -> bool:
-        return self.mode == "ttm"
 
     def __len__(self) -> int:
         return len(self._frames)
@@ -230,16 +224,12 @@ class MemoryBank:
         valid = torch.stack([s["valid"] for s in slots], 1)  # (B, n)
         queries = torch.stack([s["queries"] for s in slots], 1)  # (B, n, K_total, C)
         queries = queries * valid[:, :, None, None].to(queries.dtype)
-        batch, k_total = valid.shape[0], self.tokens_per_slot
-        frame_index = torch.arange(self.queue_len, device=valid.device).repeat_interleave(k_total)
         return MemoryReadout(
             queries=queries.flatten(1, 2),
             t_hist=torch.stack([s["t"] for s in slots], 1),
             dk=torch.stack([s["dk"] for s in slots], 1),
-            frame_index=frame_index.expand(batch, -1),
-            valid=valid.repeat_interleave(k_total, dim=1),
+            valid=valid.repeat_interleave(self.tokens_per_slot, dim=1),
             anchors={task: torch.stack([s["anchors"][task] for s in slots], 1) for task in self.topk},
-            task_slices=dict(self.task_slices),
         )
 
     def _read_slot(self, i: int, ego2global_cur: Tensor, timestamp_cur: Tensor) -> dict:

@@ -20,32 +20,28 @@ Choices where the paper is silent (one line each):
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import nn
 
-from united.anchors import load_anchor
+from united.model.ars import AnchorRefresh
 from united.model.backbone import ImageBackbone
 from united.model.blocks import Tokens, mlp
-from united.model.decoder import NORMALIZER_TASK, PERCEPTION_TASKS, DecoderInputs, UnifiedDiffusionDecoder
+from united.model.decoder import DecoderInputs, UnifiedDiffusionDecoder
 from united.model.deform_attn import MultiViewFeatures
 from united.model.diffusion import TruncatedDiffusion
 from united.model.embedding import TimestepEmbedder
 from united.model.losses import UniTeDCriterion
-from united.model.normalize import AGENT_DIM, AnchorNormalizer, decode_box
-from united.model.presets import get_preset
-from united.model.sampler import AnchorRefresh
+from united.model.normalize import AnchorNormalizer
+from united.model.priors import load_anchor
+from united.model.tasks import flavour_tasks
 from united.model.temporal import MemoryBank, TemporalTransition
 
-FLAVOURS = {"trajectory": {"plan": "plan"}, "path_speed": {"path": "path", "traj": "plan"}}  # group -> target
 PARADIGM_CHOICES = {
     "layout": ("unified", "separate"),
     "perception": ("diffusion", "regression"),
     "planning": ("diffusion", "regression"),
 }
 REFINE_CHOICES = ("anchor", "sample")  # what the first decoder block's heads refine (module docstring)
-ARS_KEYS = {"agent": "detection", "map": "map"}  # the planning groups use "planning"
 FRAME_INTERVAL = 0.5  # seconds per waypoint of the planning / speed targets
 EGO_STATUS_SCALE = (10.0, 10.0, 2.0, 2.0)  # vx, vy [m/s], ax, ay [m/s^2]: O(1) inputs for the ego-status MLP
 
@@ -69,48 +65,53 @@ def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
 class UniTeD(nn.Module):
     """The full model; ``loss_dict = model(batch)`` trains, ``model.predict(batch, memory)`` streams inference.
 
-    Args (Hydra-friendly; nested modules may be given built):
-        anchors: task -> `.npy` path or array: "agent" (Na, 11), "map" (Nm, 20, 2), and "plan" (Np, 8, 2)
-            for planning_flavour="trajectory" or "path" (Npath, 20, 2) + "traj" (Ntraj, 6, 2) for "path_speed".
-        backbone / diffusion / normalizer: built modules or kwargs dicts (ImageBackbone, TruncatedDiffusion,
-            AnchorNormalizer).
+    Every argument but `normalizer` and `loss_weights` is required: the values live in conf/ (the sizes in
+    conf/model/net/*.yaml, the rest in the domain groups), nested modules may be given built.
+
+    Args:
+        anchors: task -> `.npy` path or array, for every task of the flavour (`united.model.tasks`): "agent"
+            (Na, 11), "map" (Nm, 20, 2), and "plan" (Np, 8, 2) for planning_flavour="trajectory" or "path"
+            (Npath, 20, 2) + "traj" (Ntraj, 6, 2) for "path_speed".
+        backbone / diffusion: built modules or kwargs dicts (ImageBackbone, TruncatedDiffusion).
         dim, num_blocks, num_heads, num_views, num_levels, image_hw: sizes (C, L, heads, V, FPN levels, (H, W)).
         paradigm: {"layout": unified|separate, "perception": diffusion|regression, "planning": diffusion|regression}.
-        memory: {"mode": off|raw|ttm, "queue_len": n, "topk": task -> k}; ars: {"enabled", "detection", "map",
-            "motion", "planning"} thresholds tau. decoder: extra UnifiedDiffusionDecoder kwargs.
-        loss_weights: overrides of losses.DEFAULT_WEIGHTS.
+        memory: {"mode": off|raw|ttm, "queue_len": n}; memory_topk: task -> queries kept per frame (at most the
+            task's anchors). ars: {"enabled", and tau per `TaskSpec.ars_key`}. decoder: the remaining
+            UnifiedDiffusionDecoder options.
         refine_from: "anchor" | "sample": the first block refines each query's clean anchor or the noisy x_t.
+        normalizer: AnchorNormalizer or its kwargs (None: its documented ranges); loss_weights: overrides of
+            losses.DEFAULT_WEIGHTS.
     """
 
     def __init__(
         self,
         anchors: dict,
-        planning_flavour: str = "trajectory",
-        backbone=None,
-        diffusion=None,
+        planning_flavour: str,
+        backbone,
+        diffusion,
+        dim: int,
+        num_blocks: int,
+        num_heads: int,
+        num_views: int,
+        num_levels: int,
+        image_hw,
+        paradigm: dict,
+        memory: dict,
+        memory_topk: dict,
+        ars: dict,
+        decoder: dict,
+        refine_from: str,
         normalizer=None,
-        dim: int = 256,
-        num_blocks: int = 6,
-        num_heads: int = 8,
-        num_views: int = 6,
-        num_levels: int = 4,
-        image_hw=(352, 640),
-        paradigm: dict | None = None,
-        memory: dict | None = None,
-        ars: dict | None = None,
-        decoder: dict | None = None,
         loss_weights: dict | None = None,
-        refine_from: str = "anchor",
     ):
         super().__init__()
-        if planning_flavour not in FLAVOURS:
-            raise ValueError(f"planning_flavour={planning_flavour!r}; choose one of {sorted(FLAVOURS)}")
         if refine_from not in REFINE_CHOICES:
             raise ValueError(f"refine_from={refine_from!r}; choose one of {REFINE_CHOICES}")
         self.refine_from = refine_from
-        self.plan_tasks = tuple(FLAVOURS[planning_flavour])
-        self.tasks = PERCEPTION_TASKS + self.plan_tasks
-        self.paradigm = self._check_paradigm(paradigm or {})
+        self.specs = {spec.name: spec for spec in flavour_tasks(planning_flavour)}
+        self.tasks = tuple(self.specs)
+        self.plan_tasks = tuple(t for t, spec in self.specs.items() if not spec.perception)
+        self.paradigm = self._check_paradigm(paradigm)
         self.image_hw, self.num_views, self.dim = tuple(image_hw), num_views, dim
         self._register_anchors(anchors)
         self.backbone = self._build(backbone, ImageBackbone, out_dim=dim, num_levels=num_levels)
@@ -123,16 +124,14 @@ class UniTeD(nn.Module):
         # prior (the stationary anchor at every speed; README "Results on the synthetic world")
         self.ego_embed = mlp(4, dim, dim)
 
-        memory = {"mode": "ttm", "queue_len": 3, **(memory or {})}
-        self.memory_mode, self.queue_len = memory["mode"], memory["queue_len"]
-        topk = memory.get("topk") or {}
+        self.memory_mode, self.queue_len = (self._option(memory, "memory", k) for k in ("mode", "queue_len"))
         self.memory_topk = {
-            t: min(topk.get(t, math.ceil(self.num_anchors(t) / 3)), self.num_anchors(t)) for t in self.tasks
+            t: min(int(self._option(memory_topk, "memory_topk", t)), self.num_anchors(t)) for t in self.tasks
         }
         self.ttm = TemporalTransition(dim) if self.memory_mode == "ttm" else None
         self.new_memory()  # validates the memory options early
 
-        points = {t: self.anchor(t).shape[1] if t != "agent" else AGENT_DIM for t in self.tasks}
+        points = {t: self.anchor(t).shape[1] for t in self.tasks}  # waypoints, polyline points, or box dimensions
         kw = dict(
             normalizer=self.normalizer,
             dim=dim,
@@ -141,25 +140,24 @@ class UniTeD(nn.Module):
             num_views=num_views,
             num_levels=num_levels,
             temporal=self.memory_mode != "off",
-            **(decoder or {}),
+            **decoder,
         )
-        groups = [self.tasks] if self.paradigm["layout"] == "unified" else [PERCEPTION_TASKS, self.plan_tasks]
+        perception = tuple(t for t in self.tasks if self.specs[t].perception)
+        groups = [self.tasks] if self.paradigm["layout"] == "unified" else [perception, self.plan_tasks]
         self.decoders = nn.ModuleList(UnifiedDiffusionDecoder({t: points[t] for t in g}, **kw) for g in groups)
 
-        ars = {"enabled": True, "detection": 0.30, "map": 0.45, "motion": 0.30, "planning": 0.30, **(ars or {})}
-        tau = {t: float(ars[ARS_KEYS.get(t, "planning")]) if ars["enabled"] else 0.0 for t in self.tasks}
-        self.ars = AnchorRefresh(tau)
-        self.criterion = UniTeDCriterion(self.normalizer, FLAVOURS[planning_flavour], loss_weights)
+        enabled = bool(self._option(ars, "ars", "enabled"))
+        self.ars = AnchorRefresh(
+            {t: float(self._option(ars, "ars", spec.ars_key)) if enabled else 0.0 for t, spec in self.specs.items()}
+        )
+        self.criterion = UniTeDCriterion(self.normalizer, self.specs.values(), loss_weights)
 
     # ------------------------------------------------------------------ construction helpers
-    @classmethod
-    def from_preset(cls, name: str, **overrides) -> UniTeD:
-        """Build from the `presets` registry; dict-valued overrides are merged into the preset's dicts."""
-        kwargs = get_preset(name)
-        kwargs.pop("anchor_counts")
-        for k, v in overrides.items():
-            kwargs[k] = {**kwargs[k], **v} if isinstance(v, dict) and isinstance(kwargs.get(k), dict) else v
-        return cls(**kwargs)
+    @staticmethod
+    def _option(options: dict, group: str, key: str):
+        if key not in options:
+            raise ValueError(f"UniTeD: {group}.{key} is missing (given: {sorted(options)})")
+        return options[key]
 
     @staticmethod
     def _build(spec, factory, **defaults):
@@ -167,22 +165,20 @@ class UniTeD(nn.Module):
             return factory(**{**defaults, **(spec or {})})
         return spec
 
-    @staticmethod
-    def _check_paradigm(paradigm: dict) -> dict:
-        out = {"layout": "unified", "perception": "diffusion", "planning": "diffusion"}
-        out.update({k: v for k, v in paradigm.items() if k in PARADIGM_CHOICES})
+    @classmethod
+    def _check_paradigm(cls, paradigm: dict) -> dict:
+        out = {key: cls._option(paradigm, "paradigm", key) for key in PARADIGM_CHOICES}
         for key, choices in PARADIGM_CHOICES.items():
             if out[key] not in choices:
                 raise ValueError(f"paradigm.{key}={out[key]!r}; choose one of {choices}")
         return out
 
     def _register_anchors(self, anchors: dict) -> None:
-        shapes = {"agent": (AGENT_DIM,), "map": (None, 2), "plan": (None, 2), "path": (None, 2), "traj": (None, 2)}
-        for task in self.tasks:
+        for task, spec in self.specs.items():
             if task not in anchors:
                 raise ValueError(f"UniTeD: anchors[{task!r}] is missing (tasks: {self.tasks})")
             a = load_anchor(task, anchors[task])
-            want = shapes[task]
+            want = spec.anchor_shape
             if a.dim() != 1 + len(want) or any(w is not None and w != s for w, s in zip(want, a.shape[1:])):
                 raise ValueError(
                     f"UniTeD: anchors[{task!r}] has shape {tuple(a.shape)}, expected (N, "
@@ -197,7 +193,7 @@ class UniTeD(nn.Module):
         return self.anchor(task).shape[0]
 
     def diffused(self, task: str) -> bool:
-        return self.paradigm["perception" if task in PERCEPTION_TASKS else "planning"] == "diffusion"
+        return self.paradigm[self.specs[task].role] == "diffusion"
 
     def new_memory(self) -> MemoryBank:
         shapes = {t: tuple(self.anchor(t).shape[1:]) for t in self.tasks}
@@ -207,7 +203,7 @@ class UniTeD(nn.Module):
             shapes,
             self.queue_len,
             self.memory_mode,
-            box_tasks=("agent",),
+            box_tasks=tuple(t for t, spec in self.specs.items() if spec.box),
             frame_interval=FRAME_INTERVAL,
         )
 
@@ -219,14 +215,14 @@ class UniTeD(nn.Module):
         return [[f.unflatten(0, (B, T, V))[:, k].flatten(0, 1) for f in levels] for k in range(T)]
 
     def encode(self, task: str, anchor: torch.Tensor) -> torch.Tensor:
-        return self.normalizer.encode(anchor, NORMALIZER_TASK[task])
+        return self.normalizer.encode(anchor, self.specs[task].space)
 
     def prior(self, task: str) -> torch.Tensor:
         """The task's anchor prior in the diffusion space (N, ...)."""
         return self.encode(task, self.anchor(task))
 
     def decode(self, task: str, u: torch.Tensor) -> torch.Tensor:
-        return self.normalizer.decode(u.clamp(-1.0, 1.0), NORMALIZER_TASK[task])  # clamp as DiffusionDrive
+        return self.normalizer.decode(u.clamp(-1.0, 1.0), self.specs[task].space)  # clamp as DiffusionDrive
 
     @staticmethod
     def scores(task: str, out: dict) -> torch.Tensor:
@@ -254,9 +250,10 @@ class UniTeD(nn.Module):
         planning history (SparseDrive's detection and map heads keep instance banks of their own)."""
         if memory is None:
             return None
-        own = torch.zeros(readout.valid.shape[1] // readout.num_slots, dtype=torch.bool, device=memory.valid.device)
-        for task in tasks:
-            own[readout.task_slices[task]] = True
+        device = memory.valid.device
+        own = torch.cat(
+            [torch.full((a.shape[2],), t in tasks, dtype=torch.bool, device=device) for t, a in readout.anchors.items()]
+        )  # one slot's tokens, the tasks in the order of readout.anchors
         return memory._replace(valid=memory.valid & own.repeat(readout.num_slots))
 
     def decode_pass(self, x: dict[str, torch.Tensor], t: torch.Tensor, frame: dict, readout):
@@ -341,7 +338,7 @@ class UniTeD(nn.Module):
         feats = self.extract(img[:, -1:])[0]
         readout = bank.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
         blocks, _ = self.decode_pass(self.clean_or_noisy(B, t), t, self.frame_inputs(batch, feats, T - 1), readout)
-        return self.criterion(blocks, batch, {k: self.anchor(k) for k in self.plan_tasks})
+        return self.criterion(blocks, batch, {k: self.anchor(k) for k in self.tasks})
 
     # ------------------------------------------------------------------ inference
     def schedule(self) -> list[tuple[int, int]]:
@@ -410,13 +407,12 @@ class UniTeD(nn.Module):
         }
 
     def perception_outputs(self, last: dict) -> dict:
-        boxes, velocity = decode_box(last["agent"]["anchor"])
-        det_p, map_p = last["agent"]["logits"].sigmoid(), last["map"]["logits"].sigmoid()
-        return {
-            "det": {"boxes": boxes, "velocity": velocity, "scores": det_p.amax(-1), "labels": det_p.argmax(-1)},
-            "motion": {"trajs": last["motion"]["trajs"], "mode_scores": last["motion"]["logits"].sigmoid()},
-            "map": {"points": last["map"]["anchor"], "scores": map_p.amax(-1), "labels": map_p.argmax(-1)},
-        }
+        """The prediction entries of every perception task (its ``TaskSpec.outputs``) from the last block."""
+        out = {}
+        for name, spec in self.specs.items():
+            if spec.perception:
+                out.update(spec.outputs(name, last))
+        return out
 
     def plan_outputs(self, last: dict) -> dict:
         """Highest-scoring candidate per group; yaw from the waypoint direction; B2D adds path and speed."""

@@ -175,10 +175,46 @@ def united_config(checkpoint: dict, path: str | Path) -> dict:
     return stored
 
 
+# ---------------------------------------------------------------- checkpoints of earlier versions
+RETIRED_PRESET_TARGET = "united.model.UniTeD.from_preset"  # the Python size registry, now conf/model/net/*.yaml
+PRESET_SIZE_KEYS = ("dim", "num_blocks", "num_heads", "num_levels", "memory_topk", "decoder")
+
+
+def _net_file(name: str, path: Path) -> dict:
+    """conf/model/net/<name>.yaml with the files of its defaults list merged under it."""
+    file = CONF_DIR / "model" / "net" / f"{name}.yaml"
+    if not file.is_file():
+        raise CheckpointMismatchError(f"checkpoint {path}: model.net.name={name!r} names no conf/model/net/ file")
+    node = OmegaConf.load(file)
+    parents = [_net_file(entry, path) for entry in node.pop("defaults", []) if entry != "_self_"]
+    return OmegaConf.to_container(OmegaConf.merge(*parents, node), resolve=False)
+
+
+def _upgrade_preset_net(stored: dict, path: Path) -> dict:
+    """A config stored before the size presets moved to conf/ names ``UniTeD.from_preset`` with ``name`` (cpu |
+    paper) and only the keys the run set: the preset's sizes, today in conf/model/net/<name>.yaml with the same
+    values, fill in the rest, so the same network (same parameter names) is rebuilt."""
+    net = stored.get("model", {}).get("net")
+    if not isinstance(net, dict) or net.get("_target_") != RETIRED_PRESET_TARGET:
+        return stored
+    net = dict(net)
+    preset = _net_file(str(net.pop("name", None)), path)
+    memory = dict(net.get("memory") or {})
+    topk = memory.pop("topk", None)  # the registry kept the top-k inside the memory options
+    net["memory"] = memory
+    for key in PRESET_SIZE_KEYS:
+        if isinstance(preset[key], dict):
+            net[key] = {**preset[key], **(topk if key == "memory_topk" and topk else {}), **net.get(key, {})}
+        else:
+            net.setdefault(key, preset[key])
+    net["_target_"] = preset["_target_"]
+    return {**stored, "model": {**stored["model"], "net": net}}
+
+
 def stored_config(checkpoint: dict, path: str | Path) -> DictConfig:
     """The checkpoint's ``united_config``, refused unless it is plain data whose ``model`` node has the shape and
     every ``_target_`` only a value that ``conf/`` gives that key: what the system is rebuilt from."""
-    stored = united_config(checkpoint, path)
+    stored = _upgrade_preset_net(united_config(checkpoint, path), Path(path))
     _check_targets(stored, "", Path(path), allowed_targets())
     cfg = OmegaConf.create(stored)
     for key in ("model", "model.net"):

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import copy
+import functools
 import logging
+from collections.abc import Sequence
 
 import hydra
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 from lightning.pytorch import Callback
 from lightning.pytorch.loggers import Logger
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from united.utils.checkpoint import CONF_DIR
 
 log = logging.getLogger(__name__)
 
@@ -31,3 +38,34 @@ def instantiate_callbacks(cfg: DictConfig | None) -> list[Callback]:
 
 def instantiate_loggers(cfg: DictConfig | None) -> list[Logger]:
     return _instantiate_group(cfg, "logger")
+
+
+@functools.cache
+def _network_config(net: str, overrides: tuple[str, ...]) -> dict:
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
+        cfg = compose("train", overrides=[f"model/net={net}", *overrides])
+    GlobalHydra.instance().clear()
+    node = cfg.model.net
+    with open_dict(node):
+        del node.anchors  # file paths under the run's root: the callers pass their own anchors
+    return OmegaConf.to_container(node, resolve=True)
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for key, value in extra.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def build_network(anchors: dict, net: str = "cpu", overrides: Sequence[str] = (), **kwargs):
+    """The UniTeD network of conf/model/net/<net>.yaml as ``python -m united.train model/net=<net> [overrides]``
+    composes it, on the given ``anchors`` (task -> array or file), for code outside the entry points (tests,
+    benchmarks); ``kwargs`` are merged into its arguments (dicts key by key)."""
+    from united.model import UniTeD
+
+    config = _merge(copy.deepcopy(_network_config(net, tuple(overrides))), kwargs)
+    del config["_target_"], config["_convert_"]  # united.model.UniTeD, built here with the caller's anchors
+    built = {k: hydra.utils.instantiate(v) if isinstance(v, dict) and "_target_" in v else v for k, v in config.items()}
+    return UniTeD(anchors=anchors, **built)

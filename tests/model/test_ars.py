@@ -1,10 +1,15 @@
 """Anchor Refresh (Algorithm 1): refreshed queries ~ N(sqrt(abar) a, (1 - abar) I), the rest take the DDIM step."""
 
+from pathlib import Path
+
 import pytest
 import torch
+from omegaconf import OmegaConf
 
+from united.model.ars import AnchorRefresh
 from united.model.diffusion import TruncatedDiffusion
-from united.model.sampler import PAPER_THRESHOLDS, AnchorRefresh
+
+PAPER_ARS = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "ars" / "paper.yaml")
 
 
 @pytest.fixture
@@ -36,7 +41,7 @@ def test_refreshed_queries_follow_renoised_prior(diffusion):
 def test_confident_queries_take_the_exact_ddim_step_and_mask_is_returned(diffusion):
     x_t, x0_pred, prior = inputs(2, 6, 4, seed=2)
     scores = torch.tensor([[0.9, 0.1, 0.45, 0.3, 0.31, 0.0], [0.2, 0.8, 0.46, 0.44, 1.0, 0.29]])
-    ars = AnchorRefresh(PAPER_THRESHOLDS)
+    ars = AnchorRefresh({"map": PAPER_ARS.map})
     x_prev, refreshed = ars.step(diffusion, x_t, x0_pred, scores, prior, 12, 8, "map")
     assert torch.equal(refreshed, scores <= 0.45)  # tau = 0.45 for mapping; s <= tau is refreshed
     ddim = diffusion.step(x_t, x0_pred, 12, 8)

@@ -7,9 +7,6 @@ from torch import Tensor
 
 from united.model.diffusion import TruncatedDiffusion
 
-# appendix "Inference Details": tau = 0.30 detection, 0.45 mapping, 0.30 motion and planning
-PAPER_THRESHOLDS = {"agent": 0.30, "map": 0.45, "motion": 0.30, "plan": 0.30}
-
 
 class AnchorRefresh:
     """Algorithm 1 at one iteration, per task; all tensors live in the normalised diffusion space.
@@ -19,6 +16,7 @@ class AnchorRefresh:
     """
 
     def __init__(self, thresholds: dict[str, float]):
+        """thresholds: task -> tau (conf/ars: the appendix's "Inference Details"); tau = 0 disables a task."""
         for task, tau in thresholds.items():
             if not 0.0 <= tau <= 1.0:
                 raise ValueError(f"AnchorRefresh: threshold for task {task!r} must lie in [0, 1], got {tau}")
