@@ -76,27 +76,27 @@ class TaskSpec:
 
 
 # ---------------------------------------------------------------- keypoints and heads (decoder options by name)
-def box_keypoints(dim: int, points: int, *, num_learnable_pts: int, **_) -> nn.Module:
+def make_box_keypoints(dim: int, points: int, *, num_learnable_pts: int, **_) -> nn.Module:
     return BoxKeypoints(dim, num_learnable_pts)
 
 
-def map_keypoints(dim: int, points: int, *, map_offsets: int, map_heights, **_) -> nn.Module:
+def make_map_keypoints(dim: int, points: int, *, map_offsets: int, map_heights, **_) -> nn.Module:
     return PolylineKeypoints(dim, points, map_offsets, map_heights, MAX_KEYPOINT_OFFSET_M)
 
 
-def waypoint_keypoints(dim: int, points: int, *, plan_heights, **_) -> nn.Module:
+def make_waypoint_keypoints(dim: int, points: int, *, plan_heights, **_) -> nn.Module:
     return PolylineKeypoints(dim, points, 0, plan_heights, MAX_KEYPOINT_OFFSET_M)
 
 
-def detection_head(dim: int, points: int) -> nn.Module:
+def make_detection_head(dim: int, points: int) -> nn.Module:
     return DetectionHead(dim, len(AGENT_CLASSES))
 
 
-def map_head(dim: int, points: int) -> nn.Module:
+def make_map_head(dim: int, points: int) -> nn.Module:
     return PointSetHead(dim, len(MAP_CLASSES), points)
 
 
-def score_head(dim: int, points: int) -> nn.Module:
+def make_score_head(dim: int, points: int) -> nn.Module:
     return PointSetHead(dim, 1, points)  # one logit: the candidate's score
 
 
@@ -159,8 +159,8 @@ def _planning(name: str, space: str, loss, anchor_gt) -> TaskSpec:
         anchor_shape=(None, 2),
         space=space,
         ars_key="planning",
-        keypoints=waypoint_keypoints,
-        head=score_head,
+        keypoints=make_waypoint_keypoints,
+        head=make_score_head,
         loss=loss,
         anchor_gt=anchor_gt,
     )
@@ -175,8 +175,8 @@ TASKS: dict[str, TaskSpec] = {
             anchor_shape=(AGENT_DIM,),
             space="agent",
             ars_key="detection",
-            keypoints=box_keypoints,
-            head=detection_head,
+            keypoints=make_box_keypoints,
+            head=make_detection_head,
             loss=UniTeDCriterion.detection_and_motion,
             anchor_gt=box_gt,
             outputs=box_outputs,
@@ -189,8 +189,8 @@ TASKS: dict[str, TaskSpec] = {
             anchor_shape=(None, 2),
             space="map",
             ars_key="map",
-            keypoints=map_keypoints,
-            head=map_head,
+            keypoints=make_map_keypoints,
+            head=make_map_head,
             loss=UniTeDCriterion.map,
             anchor_gt=polyline_gt,
             outputs=polyline_outputs,

@@ -1,0 +1,58 @@
+"""Tasks are specs: the model, decoder, losses, memory and anchors tool read everything task-specific from
+`united.model.tasks`, so a new task is one spec (plus its head / loss / anchor files)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from tests.model.test_united import COUNTS, TINY, TOPK, assert_trains, make_anchors, make_batch
+from united.anchors import collect
+from united.model import tasks
+from united.model.tasks import TASKS, flavour_tasks
+from united.utils.instantiate import build_network
+
+
+def test_every_flavour_names_known_tasks_and_perception_comes_first():
+    for flavour, planning in tasks.FLAVOURS.items():
+        specs = flavour_tasks(flavour)
+        assert [s.name for s in specs] == ["agent", "map", *planning]
+        assert [s.role for s in specs] == ["perception"] * 2 + ["planning"] * len(planning)
+    with pytest.raises(ValueError, match="planning_flavour='speed'"):
+        flavour_tasks("speed")
+
+
+def test_a_spec_is_checked_when_it_is_written():
+    with pytest.raises(ValueError, match="role='control'"):
+        dataclasses.replace(TASKS["plan"], role="control")
+    with pytest.raises(ValueError, match="needs `outputs`"):
+        dataclasses.replace(TASKS["map"], outputs=None)
+
+
+def test_a_new_planning_group_is_one_spec(monkeypatch):
+    """A 2 s group beside the NAVSIM trajectory, added as a spec and a flavour only: the network builds its
+    embedding, keypoints, heads, memory slots and ARS threshold, and trains it with its own loss terms."""
+    short = dataclasses.replace(TASKS["plan"], name="short", anchor_gt=tasks.future_gt(4))
+    monkeypatch.setitem(TASKS, "short", short)
+    monkeypatch.setitem(tasks.FLAVOURS, "two_groups", ("plan", "short"))
+    anchors = {**make_anchors(COUNTS), "short": make_anchors(COUNTS)["plan"][:5, :4]}
+    torch.manual_seed(0)
+    model = build_network(anchors, planning_flavour="two_groups", memory_topk={**TOPK, "short": 2}, **TINY)
+    assert model.tasks == ("agent", "map", "plan", "short") and model.num_anchors("short") == 5
+    assert model.ars.thresholds["short"] == model.ars.thresholds["plan"]
+    assert model.decoders[0].heads[0]["short"].reg[-1].out_features == 4 * 2
+    losses = assert_trains(model, make_batch(T=2))
+    assert {"short/cls", "short/reg", "plan/cls", "plan/reg"} <= set(losses)
+    assert model.criterion.weights["short/reg"] == model.criterion.weights["plan/reg"]
+
+
+def test_the_anchors_tool_collects_every_spec(tiny_world):
+    from united.data.synthetic import SyntheticSource
+
+    gt = collect(SyntheticSource(tiny_world["root"]), "train", max_frames=3)
+    assert set(gt) == set(TASKS)
+    assert gt["agent"].shape[1:] == (6,) and gt["map"].shape[1:] == (20, 2)
+    assert gt["plan"].shape[1:] == (8, 2) and gt["traj"].shape[1:] == (6, 2) and gt["path"].shape[1:] == (20, 2)
+    assert len(gt["traj"]) >= len(gt["plan"]) > 0  # a 6-pose future is valid wherever the 8-pose one is
