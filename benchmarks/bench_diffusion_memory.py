@@ -6,11 +6,11 @@ Run: .venv/bin/python benchmarks/bench_diffusion_memory.py
 import time
 from pathlib import Path
 
+import hydra
 import torch
 from omegaconf import OmegaConf
 
 from united.model.ars import AnchorRefresh
-from united.model.diffusion import TruncatedDiffusion
 from united.model.tasks import TASKS
 from united.model.temporal import MemoryBank, TemporalTransition
 
@@ -31,7 +31,8 @@ def main() -> None:
     torch.manual_seed(0)
     torch.set_num_threads(1)
     tau = OmegaConf.load(CONF / "ars" / "paper.yaml")
-    diffusion, ars = TruncatedDiffusion(), AnchorRefresh({k: tau[TASKS[k].ars_key] for k in N})
+    diffusion = hydra.utils.instantiate(OmegaConf.load(CONF / "diffusion" / "truncated.yaml"))
+    ars = AnchorRefresh({k: tau[TASKS[k].ars_key] for k in N})
     x = {k: torch.randn(B, n, *s).flatten(2) for k, (n, s) in N.items()}
 
     def denoise():  # both ARS steps [10 -> 0 -> clean] for every task

@@ -6,15 +6,15 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from tests.model.test_diffusion import paper_diffusion
 from united.model.ars import AnchorRefresh
-from united.model.diffusion import TruncatedDiffusion
 
 PAPER_ARS = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "ars" / "paper.yaml")
 
 
 @pytest.fixture
 def diffusion():
-    return TruncatedDiffusion(inference_steps=5)  # timesteps [16, 12, 8, 4, 0]
+    return paper_diffusion(inference_steps=5)  # timesteps [16, 12, 8, 4, 0]
 
 
 def inputs(batch, n, d, seed):

@@ -10,7 +10,7 @@ from united.model.backbone import ImageBackbone, PretrainedWeightsError
 def test_backbone_shapes_for_multiple_views(name):
     torch.manual_seed(0)
     b, v, h, w = 1, 2, 64, 96
-    net = ImageBackbone(name=name, pretrained=False, out_dim=32).eval()
+    net = ImageBackbone(name=name, pretrained=False, out_dim=32, num_levels=4).eval()
     with torch.inference_mode():
         feats = net(torch.randn(b * v, 3, h, w))
     assert net.strides == [4, 8, 16, 32]
@@ -48,7 +48,7 @@ def test_backbone_rejects_bad_input(coarse):
     with pytest.raises(ValueError, match=r"\(N, 3, H, W\)"):
         coarse(torch.zeros(1, 2, 3, 32, 32))
     with pytest.raises(ValueError, match="num_levels"):
-        ImageBackbone(name="resnet18", num_levels=0)
+        ImageBackbone(name="resnet18", out_dim=8, num_levels=0)
 
 
 # ------------------------------------------------------------------ pretrained weights
@@ -69,7 +69,7 @@ def weights(tmp_path_factory):
 @pytest.mark.parametrize("file", ["resnet18.safetensors", "resnet18.pth"])
 def test_local_weights_file_is_loaded(weights, file):
     state, folder = weights
-    net = ImageBackbone(name="resnet18", pretrained=str(folder / file), out_dim=8)
+    net = ImageBackbone(name="resnet18", pretrained=str(folder / file), out_dim=8, num_levels=4)
     for key in ("conv1.weight", "layer4.1.bn2.running_var"):
         assert torch.equal(net.body.state_dict()[key], state[key]), key
 
@@ -77,9 +77,9 @@ def test_local_weights_file_is_loaded(weights, file):
 def test_bad_weights_files_are_named(weights, tmp_path):
     _, folder = weights
     with pytest.raises(PretrainedWeightsError, match=r"resnet34 state dict, \d+ tensors missing.*backbone.pretrained="):
-        ImageBackbone(name="resnet34", pretrained=str(folder / "resnet18.pth"))
+        ImageBackbone(name="resnet34", pretrained=str(folder / "resnet18.pth"), out_dim=8, num_levels=4)
     with pytest.raises(PretrainedWeightsError, match=r"nowhere.pth: no such weights file"):
-        ImageBackbone(name="resnet18", pretrained=str(tmp_path / "nowhere.pth"))
+        ImageBackbone(name="resnet18", pretrained=str(tmp_path / "nowhere.pth"), out_dim=8, num_levels=4)
 
 
 @pytest.fixture
@@ -103,7 +103,7 @@ def test_paper_experiments_default_to_imagenet_and_stop_offline_naming_the_file_
     cfg = compose_cfg("train", [f"+experiment={experiment}"], tmp_path)
     assert cfg.backbone.name == "resnet34" and cfg.backbone.pretrained is True
     with pytest.raises(PretrainedWeightsError, match=r"cannot be downloaded.*backbone\.pretrained=/path/to/resnet34"):
-        ImageBackbone(**cfg.backbone)
+        ImageBackbone(**cfg.backbone, out_dim=8, num_levels=4)
 
 
 def test_cpu_default_trains_from_scratch_and_a_file_passes_through_the_config(weights, offline, tmp_path):
@@ -112,4 +112,4 @@ def test_cpu_default_trains_from_scratch_and_a_file_passes_through_the_config(we
     assert compose_cfg("train", [], tmp_path).backbone.pretrained is False
     state, folder = weights
     cfg = compose_cfg("train", [f"backbone.pretrained={folder / 'resnet18.safetensors'}"], tmp_path)
-    assert torch.equal(ImageBackbone(**cfg.backbone, out_dim=8).body.conv1.weight, state["conv1.weight"])
+    assert torch.equal(ImageBackbone(**cfg.backbone, out_dim=8, num_levels=4).body.conv1.weight, state["conv1.weight"])

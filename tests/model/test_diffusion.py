@@ -1,10 +1,20 @@
 """TruncatedDiffusion against diffusers' DDIMScheduler (x0 parameterisation, eta = 0) and the paper's schedule."""
 
+from pathlib import Path
+
 import pytest
 import torch
 from diffusers import DDIMScheduler
+from omegaconf import OmegaConf
 
 from united.model.diffusion import TruncatedDiffusion
+
+PAPER = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "diffusion" / "truncated.yaml")
+
+
+def paper_diffusion(**overrides) -> TruncatedDiffusion:
+    """conf/diffusion/truncated.yaml (the paper's schedule) with ``overrides``."""
+    return TruncatedDiffusion(**{**{k: v for k, v in PAPER.items() if k != "_target_"}, **overrides})
 
 
 def ddim_reference(inference_steps: int) -> DDIMScheduler:
@@ -31,7 +41,7 @@ def randn(*shape, seed):
 
 @pytest.fixture
 def diffusion():
-    return TruncatedDiffusion()
+    return paper_diffusion()
 
 
 @pytest.mark.parametrize("steps, expected", [(1, [0]), (2, [10, 0]), (5, [16, 12, 8, 4, 0])])
@@ -47,7 +57,7 @@ def test_bad_schedule_options_raise(diffusion):
     with pytest.raises(ValueError, match="not in the inference schedule"):
         diffusion.prev_timestep(9)
     with pytest.raises(ValueError, match="beta_schedule"):
-        TruncatedDiffusion(beta_schedule="cosine")
+        paper_diffusion(beta_schedule="cosine")
 
 
 def test_schedule_matches_diffusers_and_reference_table(diffusion):
@@ -121,9 +131,9 @@ def test_every_inference_level_is_a_training_level(diffusion, steps):
 
 def test_levels_beyond_training_are_rejected():
     with pytest.raises(ValueError, match="exceed the training levels"):
-        TruncatedDiffusion(train_trunc=10, infer_start=8, inference_steps=2, total_steps=40)  # [20, 0]
+        paper_diffusion(train_trunc=10, infer_start=8, inference_steps=2, total_steps=40)  # [20, 0]
     with pytest.raises(ValueError, match="infer_start"):
-        TruncatedDiffusion(train_trunc=8, infer_start=8, total_steps=8)
+        paper_diffusion(train_trunc=8, infer_start=8, total_steps=8)
 
 
 def test_init_sample_noises_prior_to_infer_start(diffusion):

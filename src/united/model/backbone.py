@@ -109,11 +109,11 @@ class ImageBackbone(nn.Module):
 
     def __init__(
         self,
-        name: str = "resnet34",
+        name: str,
+        out_dim: int,
+        num_levels: int,
         pretrained: bool | str = False,
         out_indices=(1, 2, 3, 4),
-        out_dim: int = 256,
-        num_levels: int = 4,
     ):
         super().__init__()
         if num_levels < 1 or not out_indices:

@@ -43,15 +43,16 @@ class TruncatedDiffusion(nn.Module):
 
     def __init__(
         self,
-        num_train_timesteps: int = 1000,
-        beta_start: float = 1e-4,
-        beta_end: float = 0.02,
-        beta_schedule: str = "scaled_linear",
-        train_trunc: int = 50,
-        infer_start: int = 8,
-        inference_steps: int = 2,
-        total_steps: int = 20,
+        num_train_timesteps: int,
+        beta_start: float,
+        beta_end: float,
+        beta_schedule: str,
+        train_trunc: int,
+        infer_start: int,
+        inference_steps: int,
+        total_steps: int,
     ):
+        """The paper's values live in conf/diffusion/truncated.yaml."""
         super().__init__()
         if not 1 <= train_trunc < num_train_timesteps:
             raise ValueError(f"train_trunc={train_trunc} must lie in [1, num_train_timesteps={num_train_timesteps})")

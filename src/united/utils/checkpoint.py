@@ -64,9 +64,9 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             f"checkpoint {path} is not a readable checkpoint (not a torch.save archive of "
             "tensors and plain data; corrupted or another format)"
         ) from None
-    except (RuntimeError, EOFError, ValueError, OSError) as err:
-        reason = (str(err).splitlines() or [type(err).__name__])[0]
-        raise CheckpointError(f"checkpoint {path} is truncated or corrupted: {reason}") from None
+    except Exception as err:  # random bytes can fail anywhere in the unpickler (a KeyError of its memo, ...)
+        reason = (str(err).splitlines() or [""])[0]
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupted ({type(err).__name__}: {reason})") from None
     if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), dict):
         raise CheckpointError(f"checkpoint {path} holds no 'state_dict' mapping: not a Lightning checkpoint")
     return checkpoint
