@@ -73,6 +73,7 @@ class UniTeDCriterion(nn.Module):
         super().__init__()
         self.normalizer = normalizer
         self.tasks = tuple(tasks)
+        self.spaces = {spec.name: spec.space for spec in self.tasks}  # the normaliser range of each task
         self.weights = {**DEFAULT_WEIGHTS, **(weights or {})}
         for spec in self.tasks:
             for term in ("cls", "reg") if not spec.perception else ():
@@ -150,8 +151,8 @@ class UniTeDCriterion(nn.Module):
     def map(self, name: str, out: dict, batch: dict, prior=None) -> dict:
         """Hungarian on focal cost x 1 + normalised point L1 x 10 (min over GT orders); same terms as loss."""
         pred = out[name]
-        pts = self.normalizer.encode(pred["anchor"], "map")  # (B, Nm, 20, 2)
-        gt_pts = self.normalizer.encode(batch["gt_map_points"], "map")
+        pts = self.normalizer.encode(pred["anchor"], self.spaces[name])  # (B, Nm, 20, 2)
+        gt_pts = self.normalizer.encode(batch["gt_map_points"], self.spaces[name])
         target_cls = torch.zeros_like(pred["logits"])
         l1, num_pos = pts.new_zeros(()), 0
         for b in range(pts.shape[0]):

@@ -16,7 +16,7 @@ import numpy as np
 from torch import nn
 
 from united.data.geometry import resample_polyline
-from united.data.schema import AGENT_CLASSES, MAP_CLASSES, Frame
+from united.data.schema import AGENT_CLASSES, EGO_FUTURE_STEPS, MAP_CLASSES, SPEED_STEPS, Frame
 from united.data.targets import MAP_POINTS
 from united.model.heads import DetectionHead, PointSetHead
 from united.model.keypoints import BoxKeypoints, PolylineKeypoints
@@ -195,9 +195,10 @@ TASKS: dict[str, TaskSpec] = {
             anchor_gt=polyline_gt,
             outputs=polyline_outputs,
         ),
-        _planning("plan", "plan", UniTeDCriterion.trajectory, future_gt(8)),  # 8 poses x 0.5 s (NAVSIM)
+        _planning("plan", "plan", UniTeDCriterion.trajectory, future_gt(EGO_FUTURE_STEPS)),  # 8 x 0.5 s (NAVSIM)
         _planning("path", "path", UniTeDCriterion.path, path_gt),  # 20 points x 1 m (Bench2Drive)
-        _planning("traj", "plan", UniTeDCriterion.trajectory, future_gt(6)),  # the first 6 poses: 3 s (Bench2Drive)
+        # the first 6 poses, 3 s: the horizon of Bench2Drive's speed profile
+        _planning("traj", "plan", UniTeDCriterion.trajectory, future_gt(SPEED_STEPS)),
     )
 }
 # planning flavour -> its planning tasks (the perception tasks are shared by every flavour)
