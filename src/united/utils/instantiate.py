@@ -14,6 +14,7 @@ from lightning.pytorch import Callback
 from lightning.pytorch.loggers import Logger
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from united.model import UniTeD
 from united.utils.checkpoint import CONF_DIR
 
 log = logging.getLogger(__name__)
@@ -63,8 +64,6 @@ def build_network(anchors: dict, net: str = "cpu", overrides: Sequence[str] = ()
     """The UniTeD network of conf/model/net/<net>.yaml as ``python -m united.train model/net=<net> [overrides]``
     composes it, on the given ``anchors`` (task -> array or file), for code outside the entry points (tests,
     benchmarks); ``kwargs`` are merged into its arguments (dicts key by key)."""
-    from united.model import UniTeD
-
     config = _merge(copy.deepcopy(_network_config(net, tuple(overrides))), kwargs)
     del config["_target_"], config["_convert_"]  # united.model.UniTeD, built here with the caller's anchors
     built = {k: hydra.utils.instantiate(v) if isinstance(v, dict) and "_target_" in v else v for k, v in config.items()}
