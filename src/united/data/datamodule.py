@@ -32,8 +32,9 @@ STAGE_SPLITS = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",)
 
 
 def seed_worker(worker_id: int) -> None:
-    """DataLoader worker_init_fn: seed numpy / random (and the dataset's augmentation generator) from the
-    per-worker torch seed, which the loader derives from its seeded generator (so runs are reproducible)."""
+    """DataLoader worker_init_fn: seed numpy / random (and a dataset's ``rng``, where it has one) from the per-worker
+    torch seed, which the loader derives from its seeded generator. ClipDataset draws from neither: its jitter is
+    a function of (seed, epoch, sample), the same in any worker and after a resume."""
     seed = torch.initial_seed() % 2**32
     np.random.seed(seed)
     random.seed(seed)
