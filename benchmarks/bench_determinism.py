@@ -3,9 +3,9 @@
 Lightning's ``deterministic=True`` is ``torch.use_deterministic_algorithms(True)`` on CPU; this switches that flag
 around the same training step of the CPU default (``python -m united.train``'s network, optimiser and batch of 8 at
 64x128 on 6 views from the synthetic world; data loading excluded, the batches are loaded first). Rounds interleave
-the two settings (the order alternates every round) so machine load affects both alike; the ratio is that of the
-medians of this one run. The load average before and after is printed: on a shared machine it says how far the
-absolute figures carry.
+the two settings (the order alternates every round) so machine load affects both alike; the ratio is the median
+of the per-round ratios (a pair within one round shares the machine's load of the moment). The load average
+before and after is printed: on a shared machine it says how far the absolute figures carry.
 
     .venv/bin/python benchmarks/bench_determinism.py --rounds 3 --steps 30
 """
@@ -79,10 +79,10 @@ def main() -> None:
             rates[flag].append(args.steps / timed_steps(system, optimizer, batches, args.steps))
             print(f"round {r}: deterministic={str(flag).lower():5s} {rates[flag][-1]:.3f} steps/s", flush=True)
     torch.use_deterministic_algorithms(False)
-    on, off = statistics.median(rates[True]), statistics.median(rates[False])
+    ratio = statistics.median(t / f for t, f in zip(rates[True], rates[False]))
     print(
-        f"median steps/s: deterministic=true {on:.3f}, false {off:.3f}; true/false = {on / off:.3f} "
-        f"({(1 - on / off) * 100:+.1f} % slower)"
+        f"median steps/s: deterministic=true {statistics.median(rates[True]):.3f}, "
+        f"false {statistics.median(rates[False]):.3f}; per-round true/false, median: {ratio:.3f}"
     )
     print(f"load average (1, 5, 15 min) before {load_before}, after {os.getloadavg()}; {os.cpu_count()} cores")
 
