@@ -180,3 +180,14 @@ def test_a_checkpoint_of_the_retired_size_presets_loads_as_the_same_network(genu
     assert OmegaConf.to_container(stored_config(read_checkpoint(tmp_path / "old.ckpt"), "old.ckpt")) == current
     loaded, _ = united.load_checkpoint(tmp_path / "old.ckpt")
     assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), system.state_dict().values()))
+
+
+def test_a_checkpoint_written_before_the_ego_status_option_loads_reading_the_full_status(make_cfg, tmp_path):
+    cfg = make_cfg("train")
+    old = resolved_config(cfg)
+    del old["model"]["net"]["ego_status"]  # what a checkpoint of an earlier version stores
+    system = hydra.utils.instantiate(cfg.model)
+    torch.save({"state_dict": system.state_dict(), "united_config": old}, tmp_path / "old.ckpt")
+    loaded, stored = united.load_checkpoint(tmp_path / "old.ckpt")
+    assert stored.model.net.ego_status == "full" and loaded.net.ego_embed is not None
+    assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), system.state_dict().values()))

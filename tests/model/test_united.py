@@ -341,6 +341,36 @@ def test_first_block_refines_the_clean_anchor_or_the_noisy_sample(refine_from):
         assert (cand - prior).abs().amax() > 0.1  # x_t at t = 8: the prior plus visible noise
 
 
+@pytest.mark.parametrize("ego_status", ["full", "velocity", "none"])
+def test_planning_reads_only_the_configured_ego_status(ego_status):
+    """``ego_status=none`` plans without the ego's speed and acceleration, ``velocity`` without the acceleration:
+    changing what is not read leaves the plan bit-identical, changing what is read moves it."""
+    model = tiny_model(ego_status=ego_status).eval()
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in model.parameters():  # off the zero-initialised heads, whose output ignores every input
+            p.add_(0.05 * torch.randn_like(p))
+    batch = make_batch()
+
+    def plan(velocity: float, acceleration: float) -> torch.Tensor:
+        status = batch["ego_status"].clone()
+        status[:, :2] += velocity
+        status[:, 2:] += acceleration
+        out = model.predict({**batch, "ego_status": status}, generator=torch.Generator().manual_seed(0))
+        return out["plan"]["candidates"]
+
+    base = plan(0.0, 0.0)
+    moved_v, moved_a = (plan(3.0, 0.0) - base).abs().amax(), (plan(0.0, 1.5) - base).abs().amax()
+    assert (moved_v > 1e-4) == (ego_status != "none"), moved_v
+    assert (moved_a > 1e-4) == (ego_status == "full"), moved_a
+    assert (model.ego_embed is None) == (ego_status == "none")  # no parameter left without a gradient
+
+
+def test_an_unknown_ego_status_option_is_named():
+    with pytest.raises(ValueError, match="ego_status='speed'"):
+        tiny_model(ego_status="speed")
+
+
 def test_yaw_is_the_tangent_on_an_arc_and_held_when_stopped():
     theta = torch.arange(1, 9) * 0.15  # waypoints on a 20 m circle, equal arcs: the tangent yaw is theta itself
     arc = torch.stack([20 * theta.sin(), 20 * (1 - theta.cos())], dim=-1)

@@ -34,3 +34,5 @@ decoder:
   attn_dropout: 0.1
 # the first decoder block refines each query's clean anchor (anchor) or the noisy x_t as DiffusionDrive (sample)
 refine_from: anchor
+# the ego status (velocity, acceleration) the planning queries read: full (NAVSIM's agents) | velocity | none
+ego_status: full

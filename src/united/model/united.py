@@ -44,6 +44,10 @@ PARADIGM_CHOICES = {
 REFINE_CHOICES = ("anchor", "sample")  # what the first decoder block's heads refine (module docstring)
 FRAME_INTERVAL = 0.5  # seconds per waypoint of the planning / speed targets
 EGO_STATUS_SCALE = (10.0, 10.0, 2.0, 2.0)  # vx, vy [m/s], ax, ay [m/s^2]: O(1) inputs for the ego-status MLP
+# what of the ego status the planning queries read: all of it (NAVSIM's agents), the velocity, or nothing, so that
+# the cameras must carry the stop / go decision (the ego-status shortcut: Li et al., CVPR 2024; benchmarks/README.md
+# "Why the checkpoint stops")
+EGO_STATUS_INPUTS = {"full": (1.0, 1.0, 1.0, 1.0), "velocity": (1.0, 1.0, 0.0, 0.0), "none": None}
 
 
 def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
@@ -79,6 +83,7 @@ class UniTeD(nn.Module):
             task's anchors). ars: {"enabled", and tau per `TaskSpec.ars_key`}. decoder: the remaining
             UnifiedDiffusionDecoder options.
         refine_from: "anchor" | "sample": the first block refines each query's clean anchor or the noisy x_t.
+        ego_status: "full" | "velocity" | "none": the ego status the planning queries read (EGO_STATUS_INPUTS).
         normalizer: AnchorNormalizer or its kwargs (None: its documented ranges); loss_weights: overrides of
             losses.DEFAULT_WEIGHTS.
     """
@@ -101,6 +106,7 @@ class UniTeD(nn.Module):
         ars: dict,
         decoder: dict,
         refine_from: str,
+        ego_status: str,
         normalizer=None,
         loss_weights: dict | None = None,
     ):
@@ -122,7 +128,10 @@ class UniTeD(nn.Module):
         # LayerNorm inside (SparseDrive's linear_relu_ln): without it a speed change moved the planning queries far
         # less than a command change, and under the regression loss that shares them the score head kept the class
         # prior (the stationary anchor at every speed; README "Results on the synthetic world")
-        self.ego_embed = mlp(4, dim, dim)
+        if ego_status not in EGO_STATUS_INPUTS:
+            raise ValueError(f"ego_status={ego_status!r}; choose one of {tuple(EGO_STATUS_INPUTS)}")
+        self.ego_status = ego_status
+        self.ego_embed = mlp(4, dim, dim) if EGO_STATUS_INPUTS[ego_status] else None
 
         self.memory_mode, self.queue_len = (self._option(memory, "memory", k) for k in ("mode", "queue_len"))
         self.memory_topk = {
@@ -261,8 +270,12 @@ class UniTeD(nn.Module):
         the diffused tasks (regression tasks use t = 0). Returns the per-block outputs and final tokens per task."""
         zero = torch.zeros_like(t)
         cond = {k: self.t_embedder(t if self.diffused(k) else zero) for k in self.tasks}  # task -> (B, C)
-        ego = frame["ego_status"] / frame["ego_status"].new_tensor(EGO_STATUS_SCALE)
-        plan_extra = (self.command_embed(frame["command"]) + self.ego_embed(ego))[:, None]  # (B, 1, C)
+        plan_extra = self.command_embed(frame["command"])  # (B, C)
+        if self.ego_embed is not None:
+            status = frame["ego_status"]
+            read = status.new_tensor(EGO_STATUS_INPUTS[self.ego_status]) / status.new_tensor(EGO_STATUS_SCALE)
+            plan_extra = plan_extra + self.ego_embed(status * read)
+        plan_extra = plan_extra[:, None]  # (B, 1, C)
         extra = {k: plan_extra for k in self.plan_tasks}
         memory = self.memory_tokens(readout, t)
         blocks, tokens, context, seen = None, {}, None, []

@@ -211,10 +211,21 @@ def _upgrade_preset_net(stored: dict, path: Path) -> dict:
     return {**stored, "model": {**stored["model"], "net": net}}
 
 
+# network options added after checkpoints were written -> how those checkpoints behave (what they were trained with)
+ADDED_NET_OPTIONS = {"ego_status": "full"}
+
+
+def _add_new_options(stored: dict) -> dict:
+    net = stored.get("model", {}).get("net")
+    if not isinstance(net, dict):
+        return stored
+    return {**stored, "model": {**stored["model"], "net": {**ADDED_NET_OPTIONS, **net}}}
+
+
 def stored_config(checkpoint: dict, path: str | Path) -> DictConfig:
     """The checkpoint's ``united_config``, refused unless it is plain data whose ``model`` node has the shape and
     every ``_target_`` only a value that ``conf/`` gives that key: what the system is rebuilt from."""
-    stored = _upgrade_preset_net(united_config(checkpoint, path), Path(path))
+    stored = _add_new_options(_upgrade_preset_net(united_config(checkpoint, path), Path(path)))
     _check_targets(stored, "", Path(path), allowed_targets())
     cfg = OmegaConf.create(stored)
     for key in ("model", "model.net"):
