@@ -318,12 +318,15 @@ class Rig:
     def _step_of(self, decode_pass):
         return lambda: decode_pass(self.x, self.t, self.frame, self.readout)
 
-    def compile(self, mode: str = "default", backbone: bool = False) -> None:
+    def compile(self, mode: str = "default", backbone: bool = False, backend: str = "inductor") -> None:
         """torch.compile the decoder step (predict calls it through the instance attribute) and optionally the
-        backbone; the first calls compile."""
-        self.model.decode_pass = torch.compile(self.model.decode_pass, mode=mode)
+        backbone; the first calls compile. One eager step first memoises the frame's camera embeddings, so that the
+        compiled step reads them as inputs, as every step after the first of a predict call does."""
+        self.eager_step()
+        options = {"backend": backend} | ({"mode": mode} if backend == "inductor" else {})  # modes are Inductor's
+        self.model.decode_pass = torch.compile(self.model.decode_pass, **options)
         if backbone:
-            self.model.backbone.compile(mode=mode)
+            self.model.backbone.compile(**options)
         self.step = self._step_of(self.model.decode_pass)
 
 
@@ -371,6 +374,8 @@ def check_device(args: argparse.Namespace) -> torch.device:
         raise SystemExit(f"--device {args.device}: CUDA is not available here (torch {torch.__version__})")
     if args.cuda_graphs and device.type != "cuda":
         raise SystemExit("--cuda-graphs needs --device cuda (CUDA graphs replay CUDA kernels only)")
+    if args.cuda_graphs and args.compile_backend != "inductor":
+        raise SystemExit(f"--cuda-graphs needs --compile-backend inductor, got {args.compile_backend!r}")
     if args.cuda_graphs and not args.compile:
         raise SystemExit("--cuda-graphs needs --compile (the graphs come from torch.compile's reduce-overhead mode)")
     return device
@@ -390,6 +395,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--compile", action="store_true", help="torch.compile the decoder step")
     parser.add_argument("--compile-backbone", action="store_true", help="with --compile: the backbone too")
     parser.add_argument("--cuda-graphs", action="store_true", help="with --compile: mode='reduce-overhead'")
+    parser.add_argument(
+        "--compile-backend", default="inductor", help="torch.compile backend (aot_eager: graph capture without codegen)"
+    )
     parser.add_argument("--train-memory", action="store_true", help="time a training step, its peak CUDA memory")
     parser.add_argument("--train-batch", type=int, default=PAPER_BATCH_PER_GPU, help="clips per training step")
     parser.add_argument("--train-frames", type=int, default=PAPER_CLIP_FRAMES, help="frames per training clip")
@@ -420,7 +428,7 @@ def main(argv=None) -> None:
         if args.compile:
             mode = configure_compile(args.cuda_graphs)
             for rig_name, rig in rigs.items():
-                rig.compile(mode, args.compile_backbone)
+                rig.compile(mode, args.compile_backbone, args.compile_backend)
                 compiled[f"decoder step ({rig_name}), first call"] = elapsed_ms(rig.step, device)
                 if args.compile_backbone:
                     img = rig.current["img"]
