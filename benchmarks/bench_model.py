@@ -416,7 +416,7 @@ def main(argv=None) -> None:
     model = rigs["current"].model
     counts = {t: model.num_anchors(t) for t in model.tasks}
     train = train_stats(args, device, dtype) if args.train_memory else {}  # before the rigs: its own peak
-    where = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
+    where = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} thread(s)"
     print(
         f"UniTeD {args.net} network: {model.num_views} views at {hw[0]}x{hw[1]}, anchors {counts}, "
         f"{sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters; {where}; autocast {args.dtype}; "
