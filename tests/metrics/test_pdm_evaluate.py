@@ -94,7 +94,7 @@ def test_model_agent_scores_and_plans_as_the_systems_validation_loop(make_cfg):
     """A tiny untrained checkpoint: the Lightning validation loop (batch 1, its own scoring of the batch plans) and
     the checkpoint's streaming planner agent under evaluate_planner plan the same trajectories, bit for bit, and
     score the same PDMS."""
-    tiny_net = ["backbone.name=resnet10t", "+model.net.dim=32", "+model.net.num_blocks=1"]
+    tiny_net = ["backbone.name=resnet10t", "model.net.dim=32", "model.net.num_blocks=1"]
     cfg = make_cfg("eval", ["data.batch_size=1", "trainer.limit_val_batches=1.0", *tiny_net])
     torch.manual_seed(0)
     system = build_system(cfg)
