@@ -31,34 +31,22 @@ class ExpertDriver:
         return None
 
 
-class BaselineDriver:
-    """An open-loop baseline planner agent of ``united.agents`` (its 8 x 3 trajectory), followed by the controller."""
-
-    needs_images = False
-
-    def __init__(self, name: str) -> None:
-        self.name, self.planner = name, build_agent(name)
-
-    def reset(self) -> None:
-        pass
-
-    def act(self, frame: Frame) -> Plan:
-        return self.planner.plan(frame)
-
-
-class ModelDriver:
-    """A checkpoint (``united.agents.model.ModelPlanner``): streaming predict, memory reset per route."""
-
-    name, needs_images = "UniTeD", True
+class PlannerDriver:
+    """A planner agent of ``united.agents`` (a baseline, or a checkpoint's ``ModelPlanner`` with its streaming
+    memory): its plan every frame, followed by the controller; ``reset`` where a route starts."""
 
     def __init__(self, planner) -> None:
-        self.planner = planner
+        self.planner, self.name, self.needs_images = planner, planner.name, planner.needs_images
 
     def reset(self) -> None:
         self.planner.reset()
 
     def act(self, frame: Frame) -> Plan:
         return self.planner.plan(frame)
+
+
+class ModelDriver(PlannerDriver):
+    """A checkpoint's planner, whose candidates and scores the diagnosis reads after each plan."""
 
     def info(self, stop_speed: float) -> dict[str, float]:
         """The last plan's candidates: the selected one's score, and the best score among the candidates slower
@@ -86,4 +74,4 @@ def build_driver(agent: str | None = None, ckpt_path: str | None = None, device:
         from united.agents.model import ModelPlanner
 
         return ModelDriver(ModelPlanner.from_checkpoint(ckpt_path, device))
-    return ExpertDriver() if agent == "expert" else BaselineDriver(agent)
+    return ExpertDriver() if agent == "expert" else PlannerDriver(build_agent(agent))
