@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
@@ -16,6 +17,16 @@ CONF = ROOT / "conf"
 # tiny world: 4 scenes (2 train / 1 val / 1 test) x 14 frames, 6 views of 32x64
 TINY = {"scenes": 4, "frames": 14, "seed": 0, "rig": "nuscenes6", "image_size": (32, 64)}
 TINY_COUNTS = {"agent": 8, "map": 6, "plan": 4, "path": 4, "traj": 4}
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """Tiny ops: one intra-op thread is faster (and less noisy) on the shared 2-core machine; a module opts in
+    with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="session")

@@ -22,6 +22,8 @@ from united.closedloop.controller import PlanFollower, VehicleControl
 from united.data.bench2drive import CAMERAS, camera_to_ego
 from united.data.schema import Command
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 # Bench2DriveZoo team_code/vad_b2d_agent.py: lidar2img of two cameras at 1600 x 900 and lidar2ego, computed there
 # from the collector's rig; ego axes x forward, y left (its converter's), as ours.
 ZOO_LIDAR2IMG = {

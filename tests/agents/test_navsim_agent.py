@@ -15,6 +15,8 @@ from united.agents.navsim import SensorConfig, UniTeDAgent
 from united.data.navsim import NavsimSource, Trajectory, TrajectorySampling
 from united.data.sources import DataError
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 
 @pytest.fixture(scope="module")
 def log(tmp_path_factory):

@@ -15,6 +15,8 @@ from tests.agents import navsim_standins as nv
 from united.data.navsim import write_navsim_submission
 from united.eval import write_submission
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 METADATA = {"team_name", "authors", "email", "institution", "country / region"}
 TRAJ = np.arange(24, dtype=np.float64).reshape(8, 3) / 10
 

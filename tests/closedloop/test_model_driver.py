@@ -7,7 +7,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import torch
 
 from tests.agents.tiny_model import HW, build_planner
 from united.agents.model import ModelPlanner, frame_batch
@@ -24,13 +23,7 @@ from united.data.synthetic.world import simulate
 SPEC = synthetic_routes(120, 0, "val", 1, 20.0)[0]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny ops: one intra-op thread is faster on the shared machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def tiny_planner(flavour: str) -> ModelPlanner:

@@ -7,11 +7,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-from torch.utils.data import DataLoader, Dataset
 
 from tests.helpers.fake_source import FakeSource
 from united.data.batch import BATCH_SPEC, check_batch
-from united.data.datamodule import ClipDataModule, seed_worker
+from united.data.datamodule import ClipDataModule
 from united.data.sampling import SceneStreamSampler
 
 N_HIST, N_FUTURE = 3, 8  # a scene of n frames gives n - 11 samples
@@ -210,32 +209,6 @@ def test_worker_loading_equals_in_process_loading():
     for b0, b2 in zip(dm0.val_dataloader(), dm2.val_dataloader(), strict=True):
         assert b0["token"] == b2["token"]
         assert all(torch.equal(b0[k], b2[k]) for k in BATCH_SPEC)
-
-
-class _RandomProbe(Dataset):
-    rng = np.random.default_rng(0)  # the copy every worker inherits, identical unless re-seeded
-
-    def __len__(self) -> int:
-        return 4
-
-    def __getitem__(self, i):
-        return torch.tensor([self.rng.random(), np.random.rand()])
-
-
-def test_worker_init_seeds_numpy_and_the_dataset_generator_per_worker_reproducibly():
-    def draws():
-        loader = DataLoader(
-            _RandomProbe(),
-            batch_size=1,
-            num_workers=2,
-            worker_init_fn=seed_worker,
-            generator=torch.Generator().manual_seed(0),
-        )
-        return torch.cat(list(loader))  # samples 0, 2 from worker 0; 1, 3 from worker 1
-
-    first = draws()
-    torch.testing.assert_close(first, draws())
-    assert first[0, 0] != first[1, 0] and first[0, 1] != first[1, 1]
 
 
 def test_source_factory_receives_skip_bad_frames_and_source_errors_propagate():

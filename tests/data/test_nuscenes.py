@@ -111,9 +111,6 @@ def test_without_map_expansion_map_is_disabled(tmp_path, caplog):
 
 
 def test_detection_export_passes_the_official_eval(source, data, tmp_path):
-    from nuscenes.eval.detection.config import config_factory
-    from nuscenes.eval.detection.evaluate import DetectionEval
-
     preds, poses = {}, {}
     for i in range(source.num_frames("scene-0002")):  # ground truth as predictions
         f = source.load_frame("scene-0002", i, with_images=False)
@@ -131,14 +128,7 @@ def test_detection_export_passes_the_official_eval(source, data, tmp_path):
     np.testing.assert_allclose(rec["translation"], ann["translation"], atol=1e-4)
     np.testing.assert_allclose(rec["size"], ann["size"], atol=1e-5)
     assert abs(abs(np.dot(rec["rotation"], ann["rotation"])) - 1) < 1e-6
-    summary = DetectionEval(
-        source.nusc,
-        config_factory("detection_cvpr_2019"),
-        str(tmp_path / "det.json"),
-        "tiny_val",
-        str(tmp_path / "out"),
-        verbose=False,
-    ).main(plot_examples=0, render_curves=False)
+    summary = fx.devkit_detection(source.nusc, tmp_path / "det.json", tmp_path / "out")
     assert summary["mean_ap"] == pytest.approx(0.1)  # car AP 1, the nine absent classes 0
     assert rec["attribute_name"] == "vehicle.parked"  # the submission rule for a car standing still
     assert summary["label_tp_errors"]["car"]["attr_err"] == 0.0  # ... which the GT's attribute confirms

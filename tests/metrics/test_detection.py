@@ -1,7 +1,14 @@
 import numpy as np
 import pytest
 
-from tests.fixtures.nuscenes_fixture import build_samples, ego_frame_gt, noisy_boxes, write_boxes, write_results
+from tests.fixtures.nuscenes_fixture import (
+    build_samples,
+    devkit_detection,
+    ego_frame_gt,
+    noisy_boxes,
+    write_boxes,
+    write_results,
+)
 from united.data.schema import AGENT_CLASSES
 from united.metrics.detection import ATTRIBUTES, BoxSet, nuscenes_detection, predicted_attributes
 
@@ -14,8 +21,6 @@ def _perfect(gts: list[BoxSet]) -> list[BoxSet]:
 
 def test_equals_devkit_detection_eval(tmp_path):
     from nuscenes import NuScenes
-    from nuscenes.eval.common.config import config_factory
-    from nuscenes.eval.detection.evaluate import DetectionEval
 
     samples = build_samples(seed=0)
     write_boxes(tmp_path, samples)
@@ -23,14 +28,7 @@ def test_equals_devkit_detection_eval(tmp_path):
     preds = noisy_boxes(gts, seed=0)
     write_results(tmp_path / "results.json", samples, preds)
     nusc = NuScenes("v1.0-mini", str(tmp_path), verbose=False)
-    official = DetectionEval(
-        nusc,
-        config_factory("detection_cvpr_2019"),
-        str(tmp_path / "results.json"),
-        "tiny_val",
-        str(tmp_path / "out"),
-        verbose=False,
-    ).main(plot_examples=0, render_curves=False)
+    official = devkit_detection(nusc, tmp_path / "results.json", tmp_path / "out")
     ours = nuscenes_detection(preds, gts)
     assert 0.05 < ours["mAP"] < 0.95  # a non-trivial case
     assert ours["mAP"] == pytest.approx(official["mean_ap"], abs=1e-6)

@@ -120,13 +120,7 @@ def make_batch(B: int = 2, T: int = 2, num_views: int = V, seed: int = 0, flavou
 
 
 # tiny sizes for speed over conf/model/net/cpu.yaml; resnet10t instead of its resnet18 (the B2D test keeps resnet18)
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny ops: one intra-op thread is faster (and less noisy) on the shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 TINY = {

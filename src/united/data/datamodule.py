@@ -13,13 +13,11 @@ from __future__ import annotations
 
 import itertools
 import logging
-import random
 from collections.abc import Callable, Iterator
 
-import numpy as np
 import torch
 from lightning import LightningDataModule
-from torch.utils.data import DataLoader, DistributedSampler, get_worker_info
+from torch.utils.data import DataLoader, DistributedSampler
 
 from united.data.batch import collate_clips
 from united.data.clips import ClipDataset, source_root
@@ -29,18 +27,6 @@ from united.data.schema import FrameSource
 log = logging.getLogger(__name__)
 
 STAGE_SPLITS = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
-
-
-def seed_worker(worker_id: int) -> None:
-    """DataLoader worker_init_fn: seed numpy / random (and a dataset's ``rng``, where it has one) from the per-worker
-    torch seed, which the loader derives from its seeded generator. ClipDataset draws from neither: its jitter is
-    a function of (seed, epoch, sample), the same in any worker and after a resume."""
-    seed = torch.initial_seed() % 2**32
-    np.random.seed(seed)
-    random.seed(seed)
-    dataset = get_worker_info().dataset
-    if hasattr(dataset, "rng"):
-        dataset.rng = np.random.default_rng(seed)
 
 
 class ResumableSampler(DistributedSampler):
@@ -223,7 +209,6 @@ class ClipDataModule(LightningDataModule):
             num_workers=h.num_workers,
             pin_memory=h.pin_memory,
             collate_fn=collate_clips,
-            worker_init_fn=seed_worker,
             persistent_workers=h.persistent_workers and h.num_workers > 0,
             generator=torch.Generator().manual_seed(h.seed + rank),
             **sampling,

@@ -132,6 +132,9 @@ class UniTeD(nn.Module):
             raise ValueError(f"ego_status={ego_status!r}; choose one of {tuple(EGO_STATUS_INPUTS)}")
         self.ego_status = ego_status
         self.ego_embed = mlp(4, dim, dim) if EGO_STATUS_INPUTS[ego_status] else None
+        if self.ego_embed is not None:  # the read components, each scaled to O(1); a constant of the model
+            read = torch.tensor(EGO_STATUS_INPUTS[ego_status]) / torch.tensor(EGO_STATUS_SCALE)
+            self.register_buffer("ego_read", read, persistent=False)
 
         self.memory_mode, self.queue_len = (self._option(memory, "memory", k) for k in ("mode", "queue_len"))
         self.memory_topk = {
@@ -272,9 +275,7 @@ class UniTeD(nn.Module):
         cond = {k: self.t_embedder(t if self.diffused(k) else zero) for k in self.tasks}  # task -> (B, C)
         plan_extra = self.command_embed(frame["command"])  # (B, C)
         if self.ego_embed is not None:
-            status = frame["ego_status"]
-            read = status.new_tensor(EGO_STATUS_INPUTS[self.ego_status]) / status.new_tensor(EGO_STATUS_SCALE)
-            plan_extra = plan_extra + self.ego_embed(status * read)
+            plan_extra = plan_extra + self.ego_embed(frame["ego_status"] * self.ego_read)
         plan_extra = plan_extra[:, None]  # (B, 1, C)
         extra = {k: plan_extra for k in self.plan_tasks}
         memory = self.memory_tokens(readout, t)
