@@ -335,6 +335,45 @@ def test_first_block_refines_the_clean_anchor_or_the_noisy_sample(refine_from):
         assert (cand - prior).abs().amax() > 0.1  # x_t at t = 8: the prior plus visible noise
 
 
+@pytest.mark.parametrize("steps", [2, 5])
+def test_unrolled_training_feeds_a_later_pass_what_inference_gives_it(steps):
+    """unroll_prob=1: the trained pass j of the schedule gets x from j no-grad DDIM / ARS iterations of the current
+    frame (the code predict() runs), at level t_j; unroll_prob=0: one pass from the noisy anchors, no iteration."""
+    for prob in (1.0, 0.0):
+        model = tiny_model(unroll_prob=prob, memory={"mode": "off"})
+        model.diffusion.set_timesteps(steps)
+        iterations, passes = [], []
+        step, decode = model.denoise_step, model.decode_pass
+
+        def spy_step(x, t, *args, **kw):
+            out = step(x, t, *args, **kw)
+            iterations.append((t, out[2]))
+            return out
+
+        def spy_decode(x, t, *args):
+            passes.append((x, t, torch.is_grad_enabled()))
+            return decode(x, t, *args)
+
+        model.denoise_step, model.decode_pass = spy_step, spy_decode
+        assert_trains(model, make_batch(T=1))
+        x, t, grad = passes[-1]
+        assert grad and sum(g for _, _, g in passes) == 1
+        if prob == 0:
+            assert not iterations and len(passes) == 1
+            continue
+        j = len(iterations)
+        assert 1 <= j < steps and [i[0] for i in iterations] == model.diffusion.timesteps[:j]
+        assert bool((t == model.diffusion.timesteps[j]).all())
+        for k in model.tasks:
+            torch.testing.assert_close(x[k], iterations[-1][1][k], rtol=0, atol=0)
+            assert (x[k] - model.prior(k)).abs().amax() > 1e-3  # not the clean anchors
+
+
+def test_unroll_prob_outside_unit_interval_is_refused():
+    with pytest.raises(ValueError, match="unroll_prob=1.5"):
+        tiny_model(unroll_prob=1.5)
+
+
 @pytest.mark.parametrize("ego_status", ["full", "velocity", "none"])
 def test_planning_reads_only_the_configured_ego_status(ego_status):
     """``ego_status=none`` plans without the ego's speed and acceleration, ``velocity`` without the acceleration:

@@ -36,3 +36,6 @@ decoder:
 refine_from: anchor
 # the ego status (velocity, acceleration) the planning queries read: full (NAVSIM's agents) | velocity | none
 ego_status: full
+# the fraction of training samples whose pass is a later pass of the inference schedule, fed by the earlier passes
+# run without grad (UniTeD.unrolled); 0: every sample at a random level from the noisy anchors (DiffusionDrive)
+unroll_prob: 0.0

@@ -220,10 +220,12 @@ class MultiViewFeatures:
         return self.rows.shape[1]
 
     def camera_embedding(self, embed: nn.Module) -> torch.Tensor:
-        """embed((B, V, 12) cameras), computed on the first call per module and reused for this frame."""
-        if embed not in self._camera_embeddings:
-            self._camera_embeddings[embed] = embed(self.projection.flatten(2).to(self.rows.dtype))
-        return self._camera_embeddings[embed]
+        """embed((B, V, 12) cameras), computed on the first call per module and reused for this frame; keyed by the
+        grad mode too, so that a pass under no_grad (UniTeD.unrolled) does not hand the trained pass a detached one."""
+        key = (embed, torch.is_grad_enabled())
+        if key not in self._camera_embeddings:
+            self._camera_embeddings[key] = embed(self.projection.flatten(2).to(self.rows.dtype))
+        return self._camera_embeddings[key]
 
 
 class SpatialDeformableAttention(nn.Module):

@@ -84,6 +84,8 @@ class UniTeD(nn.Module):
             UnifiedDiffusionDecoder options.
         refine_from: "anchor" | "sample": the first block refines each query's clean anchor or the noisy x_t.
         ego_status: "full" | "velocity" | "none": the ego status the planning queries read (EGO_STATUS_INPUTS).
+        unroll_prob: the fraction of training samples that train a later pass of the inference schedule on the
+            input inference gives it (`unrolled`); 0 trains every sample at a random level from the noisy anchors.
         normalizer: AnchorNormalizer or its kwargs (None: its documented ranges); loss_weights: overrides of
             losses.DEFAULT_WEIGHTS.
     """
@@ -107,6 +109,7 @@ class UniTeD(nn.Module):
         decoder: dict,
         refine_from: str,
         ego_status: str,
+        unroll_prob: float,
         normalizer=None,
         loss_weights: dict | None = None,
     ):
@@ -114,6 +117,9 @@ class UniTeD(nn.Module):
         if refine_from not in REFINE_CHOICES:
             raise ValueError(f"refine_from={refine_from!r}; choose one of {REFINE_CHOICES}")
         self.refine_from = refine_from
+        if not 0.0 <= unroll_prob <= 1.0:
+            raise ValueError(f"unroll_prob={unroll_prob} must lie in [0, 1]")
+        self.unroll_prob = float(unroll_prob)
         self.specs = {spec.name: spec for spec in flavour_tasks(planning_flavour)}
         self.tasks = tuple(self.specs)
         self.plan_tasks = tuple(t for t, spec in self.specs.items() if not spec.perception)
@@ -349,12 +355,54 @@ class UniTeD(nn.Module):
                     self.push_memory(bank, blocks[-1], tokens, t_k, batch["timestamp"][:, k], batch["ego2global"][:, k])
                     bank.reset(~batch["frame_valid"][:, k])  # padded history before the scene start
         t = self.sample_t(B, img.device)
-        feats = self.extract(img[:, -1:])[0]
+        frame = self.frame_inputs(batch, self.extract(img[:, -1:])[0], T - 1)
         readout = bank.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
-        blocks, _ = self.decode_pass(self.clean_or_noisy(B, t), t, self.frame_inputs(batch, feats, T - 1), readout)
+        x = self.clean_or_noisy(B, t)
+        if self.unroll_prob > 0 and len(self.schedule()) > 1:
+            x, t = self.unrolled(x, t, frame, readout)
+        blocks, _ = self.decode_pass(x, t, frame, readout)
         return self.criterion(blocks, batch, {k: self.anchor(k) for k in self.tasks})
 
+    def unrolled(self, x: dict, t: torch.Tensor, frame: dict, readout) -> tuple[dict, torch.Tensor]:
+        """A fraction ``unroll_prob`` of the samples trains a later pass j >= 1 of the inference schedule on the
+        input that inference gives it: passes 0..j-1 run without grad from the noisy start (DDIM + ARS), as in
+        predict(). Without it the t = 0 pass only ever sees x_t near the anchors, while at inference it gets the
+        first pass's prediction (docs/experiments.md, "perception overfit")."""
+        B, steps = t.shape[0], self.schedule()
+        j = int(torch.randint(1, len(steps), ()))
+        with torch.no_grad():
+            x_j = self.start_sample(B, t.device)
+            for t_i, t_prev in steps[:j]:
+                _, _, x_j, _ = self.denoise_step(x_j, t_i, t_prev, frame, readout)
+        pick = torch.rand(B, device=t.device) < self.unroll_prob
+        x = {k: torch.where(pick.view(B, *(1,) * (v.dim() - 1)), x_j[k], v) for k, v in x.items()}
+        return x, torch.where(pick, steps[j][0], t)
+
     # ------------------------------------------------------------------ inference
+    def start_sample(self, B: int, device, generator=None, start: str = "noisy") -> dict[str, torch.Tensor]:
+        """The first input of the inference schedule: diffused tasks' priors noised to the truncated start (or
+        clean, ``start="clean"``), regression tasks' clean priors."""
+        x = {}
+        for k in self.tasks:
+            p = self.prior(k).expand(B, *self.anchor(k).shape)
+            x[k] = self.diffusion.init_sample(p, generator, start).clamp(-1, 1) if self.diffused(k) else p
+        return x
+
+    def denoise_step(self, x: dict, t: int, t_prev: int, frame: dict, readout, generator=None):
+        """One iteration of Algorithm 1: decode x at level t, then DDIM to t_prev for the confident queries and an
+        anchor refresh for the others. Returns the per-block outputs, final tokens, x_{t_prev} and the refresh mask."""
+        B = next(iter(x.values())).shape[0]
+        device = next(iter(x.values())).device
+        blocks, tokens = self.decode_pass(x, torch.full((B,), t, device=device), frame, readout)
+        last, x_next, refreshed = blocks[-1], dict(x), {}
+        for k in self.tasks:
+            if self.diffused(k):
+                x0 = self.encode(k, last[k]["anchor"]).clamp(-1, 1)
+                x_next[k], refreshed[k] = self.ars.step(
+                    self.diffusion, x[k], x0, self.scores(k, last), self.prior(k), t, t_prev, k, generator
+                )
+        return blocks, tokens, x_next, refreshed
+
     def schedule(self) -> list[tuple[int, int]]:
         """(t, t_prev) pairs: the DDIM list when anything diffuses, else a single pass at t = 0."""
         if not any(self.diffused(k) for k in self.tasks):
@@ -378,23 +426,11 @@ class UniTeD(nn.Module):
         B, T = img.shape[:2]
         frame = self.frame_inputs(batch, self.extract(img[:, -1:])[0], T - 1)
         readout = bank.read(batch["ego2global"][:, -1], batch["timestamp"][:, -1])
-        priors = {k: self.prior(k) for k in self.tasks}
-        x = {
-            k: self.diffusion.init_sample(p.expand(B, *p.shape), generator, start).clamp(-1, 1)
-            if self.diffused(k)
-            else p.expand(B, *p.shape)
-            for k, p in priors.items()
-        }
+        x = self.start_sample(B, img.device, generator, start)
         intermediates = []
         for t, t_prev in self.schedule():
-            blocks, tokens = self.decode_pass(x, torch.full((B,), t, device=img.device), frame, readout)
-            last, refreshed = blocks[-1], {}
-            for k in self.tasks:
-                if self.diffused(k):
-                    x0 = self.encode(k, last[k]["anchor"]).clamp(-1, 1)
-                    x[k], refreshed[k] = self.ars.step(
-                        self.diffusion, x[k], x0, self.scores(k, last), priors[k], t, t_prev, k, generator
-                    )
+            blocks, tokens, x, refreshed = self.denoise_step(x, t, t_prev, frame, readout, generator)
+            last = blocks[-1]
             plan = self.plan_outputs(last)
             intermediates.append(
                 {
