@@ -369,6 +369,34 @@ def test_unrolled_training_feeds_a_later_pass_what_inference_gives_it(steps):
             assert (x[k] - model.prior(k)).abs().amax() > 1e-3  # not the clean anchors
 
 
+def test_ego_dropout_hides_the_ego_status_in_training_only():
+    """ego_dropout=1: the training loss is blind to the ego status (its embedding dropped, not zeroed), predict reads
+    it; ego_dropout=0: the loss reads it."""
+
+    def loss_and_plan(model, speed):
+        batch = make_batch(T=1)
+        batch["ego_status"] = torch.full_like(batch["ego_status"], speed)
+        torch.manual_seed(1)
+        loss = model.train()(batch)["loss"]
+        plan = model.eval().predict(batch, generator=torch.Generator().manual_seed(0))["plan"]["candidates"]
+        return loss, plan
+
+    for dropout in (1.0, 0.0):
+        model = tiny_model(ego_dropout=dropout, memory={"mode": "off"})
+        torch.manual_seed(1)
+        with torch.no_grad():
+            for p in model.parameters():  # off the zero-initialised heads, whose output ignores every input
+                p.add_(0.05 * torch.randn_like(p))
+        (loss_a, plan_a), (loss_b, plan_b) = loss_and_plan(model, 0.0), loss_and_plan(model, 5.0)
+        assert (plan_a - plan_b).abs().amax() > 1e-4
+        if dropout == 1.0:
+            torch.testing.assert_close(loss_a, loss_b, rtol=0, atol=0)
+        else:
+            assert (loss_a - loss_b).abs() > 1e-4
+    with pytest.raises(ValueError, match="ego_dropout=-0.1"):
+        tiny_model(ego_dropout=-0.1)
+
+
 def test_unroll_prob_outside_unit_interval_is_refused():
     with pytest.raises(ValueError, match="unroll_prob=1.5"):
         tiny_model(unroll_prob=1.5)

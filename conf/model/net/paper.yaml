@@ -36,6 +36,9 @@ decoder:
 refine_from: anchor
 # the ego status (velocity, acceleration) the planning queries read: full (NAVSIM's agents) | velocity | none
 ego_status: full
+# the probability that a training clip's planning queries do not read the ego status (the ego-status shortcut;
+# benchmarks/README.md "Closed loop"): 0 as NAVSIM's agents
+ego_dropout: 0.0
 # the fraction of training samples whose pass is a later pass of the inference schedule, fed by the earlier passes
 # run without grad (UniTeD.unrolled); 0: every sample at a random level from the noisy anchors (DiffusionDrive)
 unroll_prob: 0.0

@@ -84,6 +84,8 @@ class UniTeD(nn.Module):
             UnifiedDiffusionDecoder options.
         refine_from: "anchor" | "sample": the first block refines each query's clean anchor or the noisy x_t.
         ego_status: "full" | "velocity" | "none": the ego status the planning queries read (EGO_STATUS_INPUTS).
+        ego_dropout: the probability that a training sample's planning queries do not read the ego status (its
+            embedding is dropped, not zeroed: zero is a real speed), so the cameras must carry the decision too.
         unroll_prob: the fraction of training samples that train a later pass of the inference schedule on the
             input inference gives it (`unrolled`); 0 trains every sample at a random level from the noisy anchors.
         normalizer: AnchorNormalizer or its kwargs (None: its documented ranges); loss_weights: overrides of
@@ -109,6 +111,7 @@ class UniTeD(nn.Module):
         decoder: dict,
         refine_from: str,
         ego_status: str,
+        ego_dropout: float,
         unroll_prob: float,
         normalizer=None,
         loss_weights: dict | None = None,
@@ -137,6 +140,9 @@ class UniTeD(nn.Module):
         if ego_status not in EGO_STATUS_INPUTS:
             raise ValueError(f"ego_status={ego_status!r}; choose one of {tuple(EGO_STATUS_INPUTS)}")
         self.ego_status = ego_status
+        if not 0.0 <= ego_dropout <= 1.0:
+            raise ValueError(f"ego_dropout={ego_dropout} must lie in [0, 1]")
+        self.ego_dropout = float(ego_dropout)
         self.ego_embed = mlp(4, dim, dim) if EGO_STATUS_INPUTS[ego_status] else None
         if self.ego_embed is not None:  # the read components, each scaled to O(1); a constant of the model
             read = torch.tensor(EGO_STATUS_INPUTS[ego_status]) / torch.tensor(EGO_STATUS_SCALE)
@@ -281,7 +287,8 @@ class UniTeD(nn.Module):
         cond = {k: self.t_embedder(t if self.diffused(k) else zero) for k in self.tasks}  # task -> (B, C)
         plan_extra = self.command_embed(frame["command"])  # (B, C)
         if self.ego_embed is not None:
-            plan_extra = plan_extra + self.ego_embed(frame["ego_status"] * self.ego_read)
+            ego = self.ego_embed(frame["ego_status"] * self.ego_read)  # (B, C)
+            plan_extra = plan_extra + (ego if frame["ego_keep"] is None else ego * frame["ego_keep"])
         plan_extra = plan_extra[:, None]  # (B, 1, C)
         extra = {k: plan_extra for k in self.plan_tasks}
         memory = self.memory_tokens(readout, t)
@@ -329,6 +336,7 @@ class UniTeD(nn.Module):
             "views": MultiViewFeatures.build(features, batch["ego2img"][:, k], self.image_hw),
             "command": batch["command"],
             "ego_status": batch["ego_status"],
+            "ego_keep": batch.get("ego_keep"),  # (B, 1) 0 / 1 in training with ego_dropout, else None
         }
 
     def sample_t(self, B: int, device) -> torch.Tensor:
@@ -341,6 +349,9 @@ class UniTeD(nn.Module):
         """Training step: history frames (no grad, independent t) fill the memory, then the current frame."""
         img = batch["img"]  # (B, T, V, 3, H, W)
         B, T = img.shape[:2]
+        if self.ego_dropout > 0 and self.ego_embed is not None:
+            keep = torch.rand(B, 1, device=img.device) >= self.ego_dropout
+            batch = {**batch, "ego_keep": keep.to(batch["ego_status"].dtype)}  # one draw per clip, every frame
         bank = self.new_memory()
         if self.memory_mode != "off" and T > 1:
             with torch.no_grad():

@@ -212,7 +212,7 @@ def _upgrade_preset_net(stored: dict, path: Path) -> dict:
 
 
 # network options added after checkpoints were written -> how those checkpoints behave (what they were trained with)
-ADDED_NET_OPTIONS = {"ego_status": "full", "unroll_prob": 0.0}
+ADDED_NET_OPTIONS = {"ego_status": "full", "ego_dropout": 0.0, "unroll_prob": 0.0}
 
 
 def _add_new_options(stored: dict) -> dict:
