@@ -14,6 +14,7 @@ Diagnostic modes: ``--freeze-backbone`` (untrained image features computed once:
 the matching, the losses, the box / polyline encodings and the metrics are exercised).
 
     .venv/bin/python benchmarks/bench_perception.py [--clips 8] [--steps 400] [--every 100] [--lr 1e-3]
+    .venv/bin/python benchmarks/bench_perception.py --ckpt RUN/checkpoints/last.ckpt [--split val]
 """
 
 from __future__ import annotations
@@ -30,10 +31,12 @@ from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
+import united
 from united.data.batch import collate_clips
 from united.data.synthetic import ensure_synthetic
 from united.data.synthetic.storage import FORMAT_VERSION
 from united.metrics.collection import DetectionMAP, MapAP
+from united.runtime import build_datamodule
 
 ROOT = Path(__file__).resolve().parents[1]
 LOSS_COLUMNS = ("loss", "det/cls", "det/box", "map/cls", "map/pts")
@@ -81,41 +84,45 @@ INFERENCE = {
 
 
 @contextmanager
-def inference(net, start: str, steps: int | None, ars: bool):
-    """Inference from the noisy (truncated) or clean anchors, with `steps` DDIM passes (None: the config's) and ARS
-    on or off; steps=1 is one decoder pass at t = 0, the training path at its lowest level."""
-    init_sample, default_steps, thresholds = (
-        net.diffusion.init_sample,
-        net.diffusion.inference_steps,
-        net.ars.thresholds,
-    )
-    if start == "clean":
-        net.diffusion.init_sample = lambda prior, *args, **kwargs: prior
+def inference(net, steps: int | None, ars: bool):
+    """`steps` DDIM passes (None: the config's) and ARS on or off; steps=1 is one decoder pass at t = 0."""
+    default_steps, thresholds = net.diffusion.inference_steps, net.ars.thresholds
     net.diffusion.set_timesteps(steps or default_steps)
     if not ars:
         net.ars.thresholds = dict.fromkeys(thresholds, 0.0)
     try:
         yield
     finally:
-        net.diffusion.init_sample = init_sample
         net.diffusion.set_timesteps(default_steps)
         net.ars.thresholds = thresholds
 
 
 @torch.no_grad()
-def evaluate(net, batch: dict, seed: int = 0) -> dict[str, float]:
-    """Stream the clips as validation does (history frames, then the current frame) and score the last frame."""
+def predict_clips(net, batch: dict, start: str, seed: int = 0) -> dict:
+    """Stream the clips as validation does (history frames, then the current frame); the last frame's prediction
+    from the noisy (truncated) or clean anchors."""
+    was_training = net.training
     net.eval()
     g = torch.Generator().manual_seed(seed)
     memory = None
     for k in range(batch["img"].shape[1] - 1):
-        memory = net.predict(history_frame(batch, k), memory=memory, generator=g)["memory"]
+        memory = net.predict(history_frame(batch, k), memory=memory, generator=g, start=start)["memory"]
     current = {**batch, "scene_start": torch.zeros_like(batch["scene_start"])}
     if memory is None:
         current["scene_start"] = torch.ones_like(batch["scene_start"])
-    pred = net.predict(current, memory=memory, generator=g)
-    net.train()
-    return scored(pred, batch)
+    pred = net.predict(current, memory=memory, generator=g, start=start)
+    net.train(was_training)
+    return pred
+
+
+def score_inferences(net, batches, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Detection / map scores of every `INFERENCE` setting over the clips of `batches` (an iterable of batches)."""
+    metrics = {name: PerceptionScores() for name in INFERENCE}
+    for batch in batches:
+        for name, (start, steps, ars) in INFERENCE.items():
+            with inference(net, steps, ars):
+                metrics[name].update(predict_clips(net, batch, start, seed), batch)
+    return {name: m.compute() for name, m in metrics.items()}
 
 
 def optimizer(cfg, net) -> torch.optim.Optimizer:
@@ -144,12 +151,32 @@ def freeze_backbone(net) -> None:
     net.extract = cached
 
 
-def scored(pred: dict, batch: dict) -> dict[str, float]:
-    det, mapm = DetectionMAP(classes="present"), MapAP()
-    det.update({**pred["det"], "mask": torch.ones_like(pred["det"]["scores"], dtype=torch.bool)}, batch)
-    mapm.update(pred["map"], batch)
-    d, m = det.compute(), mapm.compute()
-    return {"det/mAP": float(d["mAP"]), "det/NDS": float(d["NDS"]), "map/mAP": float(m["mAP"])}
+class PerceptionScores:
+    """The project's detection (over the classes present) and map metrics, accumulated over batches."""
+
+    def __init__(self):
+        self.det, self.map = DetectionMAP(classes="present"), MapAP()
+
+    def update(self, pred: dict, batch: dict) -> PerceptionScores:
+        self.det.update({**pred["det"], "mask": torch.ones_like(pred["det"]["scores"], dtype=torch.bool)}, batch)
+        self.map.update(pred["map"], batch)
+        return self
+
+    def compute(self) -> dict[str, float]:
+        d, m = self.det.compute(), self.map.compute()
+        return {"det/mAP": float(d["mAP"]), "det/NDS": float(d["NDS"]), "map/mAP": float(m["mAP"])}
+
+
+def score_checkpoint(path: str, split: str, seed: int) -> None:
+    """A trained checkpoint's perception on a split under every `INFERENCE` setting (the gap, at scale)."""
+    system, cfg = united.load_checkpoint(path)
+    datamodule = build_datamodule(cfg, stage="validate" if split == "val" else "test")
+    loader = datamodule.val_dataloader() if split == "val" else datamodule.test_dataloader()
+    scores = score_inferences(system.net, loader, seed)
+    print(f"{path}: {split} split, {len(loader.dataset)} clips")
+    print("| inference | det mAP | det NDS | map mAP |\n|---|---|---|---|")
+    for name, r in scores.items():
+        print(f"| {name} | {r['det/mAP']:.3f} | {r['det/NDS']:.3f} | {r['map/mAP']:.3f} |")
 
 
 def free_queries(net, batch: dict, args) -> None:
@@ -168,7 +195,7 @@ def free_queries(net, batch: dict, args) -> None:
         losses = net.criterion([out], batch, {k: net.anchor(k) for k in net.tasks})
         if step % args.every == 0:
             with torch.no_grad():
-                r = scored(net.perception_outputs(out), batch)
+                r = PerceptionScores().update(net.perception_outputs(out), batch).compute()
             print(
                 f"| {step} | "
                 + " | ".join(f"{float(losses[k]):.3f}" for k in LOSS_COLUMNS)
@@ -197,7 +224,11 @@ def main() -> None:
     p.add_argument("--freeze-backbone", action="store_true", help="untrained, cached image features")
     p.add_argument("--free-queries", action="store_true", help="free latents into the last block's heads, no decoder")
     p.add_argument("overrides", nargs="*", help="extra Hydra overrides, e.g. model.net.loss_weights.map/pts=5")
+    p.add_argument("--ckpt", help="score this trained checkpoint's --split clips instead of overfitting")
+    p.add_argument("--split", choices=("val", "test"), default="val")
     args = p.parse_args()
+    if args.ckpt:
+        return score_checkpoint(args.ckpt, args.split, args.seed)
     ensure_synthetic(args.world, scenes=10, seed=0, rig="nuscenes6", frames=10, image_size=(64, 128))
     cfg = compose_default(args.world, args.lr, [f"seed={args.seed}", *args.overrides])
     torch.manual_seed(args.seed)
@@ -224,10 +255,7 @@ def main() -> None:
     start, shown = time.time(), {}
     for step in range(args.steps + 1):
         if step % args.every == 0:
-            scores = {}
-            for name, setting in INFERENCE.items():
-                with inference(net, *setting):
-                    scores[name] = evaluate(net, batch, args.seed)
+            scores = score_inferences(net, [batch], args.seed)
             print(
                 f"| {step} | "
                 + " | ".join(f"{shown.get(k, float('nan')):.3f}" for k in LOSS_COLUMNS)

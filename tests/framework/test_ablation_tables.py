@@ -38,6 +38,19 @@ def test_preset_sweeps_the_rows_it_compares_with_the_paper(preset):
     GlobalHydra.instance().clear()
 
 
+@pytest.mark.parametrize("preset", PRESETS)
+def test_preset_composes_with_the_experiment_its_command_names(preset):
+    """The command in each preset's header (``+experiment=... ablation=...``) composes as written."""
+    command = next(line for line in (CONF / "ablation" / f"{preset}.yaml").read_text().splitlines() if "-m " in line)
+    entry, overrides = command.split("python -m united.")[1].split(" -m ")
+    overrides = [o for o in overrides.split() if not o.startswith("ckpt_path=")]
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
+        cfg = compose(entry.strip(), overrides)
+    assert cfg.ablation.name and "study" in cfg.tags
+    GlobalHydra.instance().clear()
+
+
 def fake_sweep(tmp_path: Path, jobs: list[tuple[dict[str, str], dict[str, float] | None]]) -> Path:
     for i, (overrides, metrics) in enumerate(jobs):
         job = tmp_path / str(i)
