@@ -14,7 +14,7 @@ from united.model.deform_attn import (
     ms_deform_attn,
     project_keypoints,
 )
-from united.model.keypoints import KeypointGenerator
+from united.model.keypoints import BoxKeypoints, PolylineKeypoints
 
 F_PIX, CX, CY, IMG_HW = 100.0, 64.0, 32.0, (64, 128)
 
@@ -199,7 +199,7 @@ def test_points_behind_camera_get_zero_weight():
 def test_gradients_reach_query_offsets_and_features():
     torch.manual_seed(5)
     b, v, c = 1, 3, 16
-    gen = KeypointGenerator(dim=c, num_learnable=2, map_points=4, plan_points=3)
+    box_kp, map_kp = BoxKeypoints(c, 2), PolylineKeypoints(c, 4, 1, (-0.5, 0.0, 0.5), 2.0)
     sda = SpatialDeformableAttention(dim=c, num_heads=4, num_levels=2, num_views=v)
     torch.nn.init.normal_(sda.weights_fc.weight)
     query = torch.randn(b, 5, c, requires_grad=True)
@@ -207,12 +207,12 @@ def test_gradients_reach_query_offsets_and_features():
     boxes = torch.tensor([[[8.0, 1.0, 1.0, 4.0, 2.0, 1.6, 0.3]]]).expand(b, 5, 7)
     polylines = torch.randn(b, 5, 4, 2) * 3 + torch.tensor([8.0, 0.0])
     views = MultiViewFeatures.build(feats, rig(v), IMG_HW)
-    keypoints = [gen("agent", boxes[:, :2], query[:, :2]), gen("map", polylines[:, 2:], query[:, 2:])]
+    keypoints = [box_kp(boxes[:, :2], query[:, :2]), map_kp(polylines[:, 2:], query[:, 2:])]
     sda(query, keypoints, views).square().sum().backward()
     params = {
         "query": query,
-        "box offsets": gen.tasks["agent"].fraction_fc.weight,
-        "map offsets": gen.tasks["map"].offset_fc.weight,
+        "box offsets": box_kp.fraction_fc.weight,
+        "map offsets": map_kp.offset_fc.weight,
         "feature level 0": feats[0],
         "feature level 1": feats[1],
         "weights_fc": sda.weights_fc.weight,

@@ -1,13 +1,16 @@
-"""Keypoint geometry: box keypoints, rotation by yaw, projection into a known camera, per-task generator."""
+"""Keypoint geometry: box keypoints, rotation by yaw, projection into a known camera, each task's keypoint module."""
 
 import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from tests.model.test_deform_attn import CX, CY, F_PIX, IMG_HW, camera_ego2img
 from united.model.deform_attn import project_keypoints
-from united.model.keypoints import KeypointGenerator, box_keypoints, polyline_keypoints
+from united.model.keypoints import PolylineKeypoints, box_keypoints, polyline_keypoints
+from united.model.normalize import AGENT_DIM
+from united.model.tasks import MAX_KEYPOINT_OFFSET_M, TASKS
 
 # A 4 x 2 x 1.6 m box 10 m ahead of the camera (camera at z = 1.5, box centre at z = 1.5).
 BOX = [10.0, 0.0, 1.5, 4.0, 2.0, 1.6]
@@ -65,40 +68,39 @@ def test_polyline_keypoints_layout():
     torch.testing.assert_close(polyline_keypoints(pts, [0.3])[0, 0], torch.tensor([[1.0, 2, 0.3], [3, 4, 0.3]]))
 
 
-def test_generator_shapes_and_initial_offsets():
+def test_task_keypoints_shapes_and_initial_offsets():
+    """Each task's keypoint module as its spec builds it from the decoder options."""
     torch.manual_seed(0)
-    gen = KeypointGenerator(
-        dim=16, num_learnable=6, map_points=5, map_offsets=2, map_heights=(0.0, 1.0), plan_points=4, plan_heights=(0.0,)
-    )
+    options = {"num_learnable_pts": 6, "map_offsets": 2, "map_heights": (0.0, 1.0), "plan_heights": (0.0,)}
     query = torch.randn(2, 3, 16)
     boxes = torch.tensor(BOX + [0.3]).expand(2, 3, 7)
-    agent = gen("agent", boxes, query)
-    assert agent.shape == (2, 3, gen.num_keypoints("agent"), 3) == (2, 3, 13, 3)
+    agent_kp = TASKS["agent"].keypoints(16, AGENT_DIM, **options)
+    agent = agent_kp(boxes, query)
+    assert agent.shape == (2, 3, agent_kp.num_keypoints, 3) == (2, 3, 13, 3)
     torch.testing.assert_close(agent[..., :7, :], box_keypoints(boxes))  # fixed part first
     learned = agent[..., 7:, :] - boxes[..., None, :3]
     assert (learned.norm(dim=-1) <= 0.5 * torch.tensor(BOX[3:6]).norm() + 1e-5).all()  # inside the box
     polylines = torch.randn(2, 3, 5, 2)
-    map_kp = gen("map", polylines, query)
-    assert map_kp.shape == (2, 3, gen.num_keypoints("map"), 3) == (2, 3, 5 * 3 * 2, 3)
+    map_kp = TASKS["map"].keypoints(16, 5, **options)
+    map_points = map_kp(polylines, query)
+    assert map_points.shape == (2, 3, map_kp.num_keypoints, 3) == (2, 3, 5 * 3 * 2, 3)
     # zero-initialised offsets: every lifted copy starts on its anchor point
-    torch.testing.assert_close(map_kp[..., :2].view(2, 3, 5, 6, 2), polylines[..., None, :].expand(2, 3, 5, 6, 2))
-    plan_kp = gen("plan", torch.randn(2, 3, 4, 2), query)
-    assert plan_kp.shape == (2, 3, 4, 3)
+    torch.testing.assert_close(map_points[..., :2].view(2, 3, 5, 6, 2), polylines[..., None, :].expand(2, 3, 5, 6, 2))
+    for name in ("plan", "path", "traj"):  # waypoints: no learned offsets, at the plan heights
+        waypoints = torch.randn(2, 3, 4, 2)
+        torch.testing.assert_close(TASKS[name].keypoints(16, 4, **options)(waypoints, query), F.pad(waypoints, (0, 1)))
 
 
-def test_generator_map_offsets_are_bounded_and_learnable():
+def test_map_keypoint_offsets_are_bounded_and_learnable():
     torch.manual_seed(1)
-    gen = KeypointGenerator(dim=8, map_points=3, map_offsets=1, map_heights=(0.0,), max_offset=2.0)
-    torch.nn.init.normal_(gen.tasks["map"].offset_fc.weight, std=100.0)
-    polylines = torch.zeros(1, 4, 3, 2)
-    kp = gen("map", polylines, torch.randn(1, 4, 8))
+    map_kp = TASKS["map"].keypoints(8, 3, map_offsets=1, map_heights=(0.0,))
+    torch.nn.init.normal_(map_kp.offset_fc.weight, std=100.0)
+    kp = map_kp(torch.zeros(1, 4, 3, 2), torch.randn(1, 4, 8))
     moved = kp[0, :, 1::2, :2]  # the offset copies
-    assert moved.abs().max() <= 2.0 and moved.abs().max() > 1.0
+    assert moved.abs().max() <= MAX_KEYPOINT_OFFSET_M and moved.abs().max() > MAX_KEYPOINT_OFFSET_M / 2
 
 
-def test_generator_errors_name_the_problem():
-    gen = KeypointGenerator(dim=8, map_points=20)
-    with pytest.raises(ValueError, match="unknown task 'lane'"):
-        gen("lane", torch.zeros(1, 1, 7), torch.zeros(1, 1, 8))
+def test_polyline_keypoints_reject_another_point_count():
+    map_kp = PolylineKeypoints(8, 20, 1, (0.0,), MAX_KEYPOINT_OFFSET_M)
     with pytest.raises(ValueError, match=r"\(B, N, 20, 2\)"):
-        gen("map", torch.zeros(1, 1, 10, 2), torch.zeros(1, 1, 8))
+        map_kp(torch.zeros(1, 1, 10, 2), torch.zeros(1, 1, 8))

@@ -22,6 +22,8 @@ def test_every_flavour_names_known_tasks_and_perception_comes_first():
         assert [s.role for s in specs] == ["perception"] * 2 + ["planning"] * len(planning)
     with pytest.raises(ValueError, match="planning_flavour='speed'"):
         flavour_tasks("speed")
+    with pytest.raises(ValueError, match="unknown task 'lane'"):
+        tasks.task("lane")
 
 
 def test_a_spec_is_checked_when_it_is_written():
