@@ -28,7 +28,7 @@ from united.closedloop.controller import Plan
 from united.data.schema import Frame
 from united.metrics.pdm.evaluate import evaluate_planner
 from united.model.matching import nearest_anchor
-from united.model.united import yaw_from_waypoints
+from united.model.tasks import yaw_from_waypoints
 from united.runtime import build_datamodule
 
 TERMS = ("pdms", "nc", "dac", "ttc", "ep", "comfort")

@@ -33,10 +33,15 @@ def test_a_spec_is_checked_when_it_is_written():
         dataclasses.replace(TASKS["map"], outputs=None)
 
 
+def short_outputs(name: str, last: dict) -> dict:
+    return {"short": tasks.trajectory_outputs(name, last)}
+
+
 def test_a_new_planning_group_is_one_spec(monkeypatch):
     """A 2 s group beside the NAVSIM trajectory, added as a spec and a flavour only: the network builds its
-    embedding, keypoints, heads, memory slots and ARS threshold, and trains it with its own loss terms."""
-    short = dataclasses.replace(TASKS["plan"], name="short", anchor_gt=tasks.future_gt(4))
+    embedding, keypoints, heads, memory slots and ARS threshold, trains it with its own loss terms and predicts
+    its own entry of "plan"."""
+    short = dataclasses.replace(TASKS["plan"], name="short", anchor_gt=tasks.future_gt(4), outputs=short_outputs)
     monkeypatch.setitem(TASKS, "short", short)
     monkeypatch.setitem(tasks.FLAVOURS, "two_groups", ("plan", "short"))
     anchors = {**make_anchors(COUNTS), "short": make_anchors(COUNTS)["plan"][:5, :4]}
@@ -48,6 +53,40 @@ def test_a_new_planning_group_is_one_spec(monkeypatch):
     losses = assert_trains(model, make_batch(T=2))
     assert {"short/cls", "short/reg", "plan/cls", "plan/reg"} <= set(losses)
     assert model.criterion.weights["short/reg"] == model.criterion.weights["plan/reg"]
+    plan = model.eval().predict(make_batch(T=2))["plan"]
+    assert set(plan) == {"traj", "candidates", "scores", "short"} and plan["short"]["traj"].shape == (2, 4, 3)
+    # two groups that write the same entries are refused, not overwritten
+    monkeypatch.setitem(model.specs, "short", dataclasses.replace(short, outputs=tasks.trajectory_outputs))
+    last = {t: {"anchor": torch.zeros(2, 5, 4, 2), "logits": torch.zeros(2, 5, 1)} for t in ("plan", "short")}
+    with pytest.raises(ValueError, match=r"'short' gives the planning outputs \['candidates', 'scores', 'traj'\]"):
+        model.plan_outputs(last)
+
+
+@pytest.mark.parametrize("flavour", sorted(tasks.FLAVOURS))
+def test_plan_entries_are_each_groups_best_candidate(flavour):
+    """predict's "plan" as the metrics, agents and closed loop read it: "traj" (with yaw), "candidates" and "scores"
+    from the trajectory group, and for path_speed the best "path" of its own group and the trajectory's "speed"."""
+    model = build_network(make_anchors(COUNTS, flavour=flavour), planning_flavour=flavour, memory_topk=TOPK, **TINY)
+    g = torch.Generator().manual_seed(0)
+    last = {
+        t: {
+            "anchor": torch.randn(2, 5, model.anchor(t).shape[1], 2, generator=g),
+            "logits": torch.randn(2, 5, 1, generator=g),
+        }
+        for t in model.plan_tasks
+    }
+    plan = model.plan_outputs(last)
+    groups = {"traj": (model.plan_tasks[-1], "")}  # entry -> its group, the prefix of its candidates and scores
+    if flavour == "path_speed":
+        groups["path"] = ("path", "path_")
+    keys = {key for entry, (_, p) in groups.items() for key in (entry, f"{p}candidates", f"{p}scores")}
+    assert set(plan) == keys | ({"speed"} if flavour == "path_speed" else set())
+    for entry, (group, prefix) in groups.items():
+        cand, logits = last[group]["anchor"], last[group]["logits"][..., 0]
+        torch.testing.assert_close(plan[f"{prefix}candidates"], cand)
+        torch.testing.assert_close(plan[f"{prefix}scores"], logits.sigmoid())
+        torch.testing.assert_close(plan[entry][..., :2], cand[torch.arange(2), logits.argmax(1)])
+    torch.testing.assert_close(plan["traj"], tasks.yaw_from_waypoints(plan["traj"][..., :2]))
 
 
 def test_the_anchors_tool_collects_every_spec(tiny_world):

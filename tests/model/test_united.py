@@ -15,7 +15,8 @@ from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
 from united.model import UniTeD
-from united.model.united import EGO_STATUS_SCALE, yaw_from_waypoints
+from united.model.tasks import yaw_from_waypoints
+from united.model.united import EGO_STATUS_SCALE
 from united.utils.instantiate import build_network
 
 V, H, W = 2, 32, 64

@@ -13,10 +13,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from torch import nn
 
 from united.data.geometry import resample_polyline
-from united.data.schema import AGENT_CLASSES, EGO_FUTURE_STEPS, MAP_CLASSES, SPEED_STEPS, Frame
+from united.data.schema import AGENT_CLASSES, EGO_FUTURE_STEPS, FRAME_DT, MAP_CLASSES, SPEED_STEPS, Frame
 from united.data.targets import MAP_POINTS
 from united.model.heads import DetectionHead, PointSetHead
 from united.model.keypoints import BoxKeypoints, PolylineKeypoints
@@ -44,6 +45,7 @@ class TaskSpec:
     head: (dim, points) -> its refinement head of every block.
     loss: UniTeDCriterion method (criterion, name, block outputs, batch, metric anchor prior) -> loss terms.
     anchor_gt: a frame's ground truth that the anchors tool clusters: (n, *shape) rows.
+    outputs: (name, last block's outputs) -> its entries of `UniTeD.predict`'s result (a planning task: of "plan").
     motion: its queries also predict multi-modal motion (SparseDrive's motion head on the detection queries).
     """
 
@@ -56,15 +58,15 @@ class TaskSpec:
     head: Callable[[int, int], nn.Module]
     loss: Callable[..., dict]
     anchor_gt: Callable[[Frame], np.ndarray]
-    outputs: Callable[[str, dict], dict] | None = None
+    outputs: Callable[[str, dict], dict]
     box: bool = False
     motion: bool = False
 
     def __post_init__(self):
         if self.role not in ROLES:
             raise ValueError(f"TaskSpec {self.name!r}: role={self.role!r}; choose one of {ROLES}")
-        if self.perception and self.outputs is None:
-            raise ValueError(f"TaskSpec {self.name!r}: a perception task needs `outputs` (its prediction entries)")
+        if self.outputs is None:
+            raise ValueError(f"TaskSpec {self.name!r}: a task needs `outputs` (its prediction entries)")
 
     @property
     def perception(self) -> bool:
@@ -117,6 +119,50 @@ def polyline_outputs(name: str, last: dict) -> dict:
     return {"map": {"points": last[name]["anchor"], "scores": p.amax(-1), "labels": p.argmax(-1)}}
 
 
+def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
+    """(..., P, 2) waypoints from the ego origin -> (..., P, 3) x, y, yaw: the tangent at each waypoint, i.e. the
+    mean of its two adjacent unit chords (exact on a circular arc; the last waypoint uses its own chord). Where the
+    trajectory does not move, the previous yaw is kept (0, the ego heading, before the first move)."""
+    q = torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)  # (..., P + 1, 2)
+    chord = q[..., 1:, :] - q[..., :-1, :]  # (..., P, 2) k-1 -> k
+    unit = chord / chord.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    tangent = unit + torch.cat([unit[..., 1:, :], unit[..., -1:, :]], dim=-2)  # (..., P, 2)
+    moving = tangent.norm(dim=-1) > 1e-6
+    yaw = torch.atan2(tangent[..., 1], tangent[..., 0])
+    index = torch.arange(1, yaw.shape[-1] + 1, device=yaw.device)
+    last_moving = torch.where(moving, index, 0).cummax(dim=-1).values  # 0: not moved yet
+    yaw = torch.cat([torch.zeros_like(yaw[..., :1]), yaw], dim=-1).gather(-1, last_moving)
+    return torch.cat([points, yaw.unsqueeze(-1)], dim=-1)
+
+
+def best_candidate(name: str, last: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A planning group's candidates (B, N, P, 2), their scores (B, N) and the highest-scoring one (B, P, 2)."""
+    cand, score = last[name]["anchor"], last[name]["logits"][..., 0].sigmoid()
+    return cand, score, cand[torch.arange(cand.shape[0]), score.argmax(dim=1)]
+
+
+def trajectory_outputs(name: str, last: dict) -> dict:
+    """ "traj": the selected trajectory (B, P, 3) with the yaw of its waypoint direction; its "candidates" and
+    "scores"."""
+    cand, score, best = best_candidate(name, last)
+    return {"traj": yaw_from_waypoints(best), "candidates": cand, "scores": score}
+
+
+def trajectory_speed_outputs(name: str, last: dict) -> dict:
+    """The trajectory entries and "speed" (B, P): the selected waypoints' spacing per FRAME_DT, Bench2Drive's
+    speed profile (SparseDrive-style path / speed planning)."""
+    out = trajectory_outputs(name, last)
+    xy = out["traj"][..., :2]
+    prev = torch.cat([torch.zeros_like(xy[:, :1]), xy[:, :-1]], dim=1)
+    return {**out, "speed": (xy - prev).norm(dim=-1) / FRAME_DT}
+
+
+def path_outputs(name: str, last: dict) -> dict:
+    """ "path": the selected path (B, P, 2); its "path_candidates" and "path_scores"."""
+    cand, score, best = best_candidate(name, last)
+    return {"path": best, "path_candidates": cand, "path_scores": score}
+
+
 # ---------------------------------------------------------------- what the anchors tool clusters
 def box_gt(f: Frame) -> np.ndarray:
     """(n, 6) centres x, y, z and log w, l, h of the boxes within AGENT_RANGE_M."""
@@ -151,7 +197,7 @@ def path_gt(f: Frame) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- the tasks
-def _planning(name: str, space: str, loss, anchor_gt) -> TaskSpec:
+def _planning(name: str, space: str, loss, anchor_gt, outputs) -> TaskSpec:
     """A planning group: scored waypoint candidates, refreshed with the planning threshold."""
     return TaskSpec(
         name,
@@ -163,6 +209,7 @@ def _planning(name: str, space: str, loss, anchor_gt) -> TaskSpec:
         head=make_score_head,
         loss=loss,
         anchor_gt=anchor_gt,
+        outputs=outputs,
     )
 
 
@@ -195,13 +242,15 @@ TASKS: dict[str, TaskSpec] = {
             anchor_gt=polyline_gt,
             outputs=polyline_outputs,
         ),
-        _planning("plan", "plan", UniTeDCriterion.trajectory, future_gt(EGO_FUTURE_STEPS)),  # 8 x 0.5 s (NAVSIM)
-        _planning("path", "path", UniTeDCriterion.path, path_gt),  # 20 points x 1 m (Bench2Drive)
+        # 8 x 0.5 s (NAVSIM)
+        _planning("plan", "plan", UniTeDCriterion.trajectory, future_gt(EGO_FUTURE_STEPS), trajectory_outputs),
+        _planning("path", "path", UniTeDCriterion.path, path_gt, path_outputs),  # 20 points x 1 m (Bench2Drive)
         # the first 6 poses, 3 s: the horizon of Bench2Drive's speed profile
-        _planning("traj", "plan", UniTeDCriterion.trajectory, future_gt(SPEED_STEPS)),
+        _planning("traj", "plan", UniTeDCriterion.trajectory, future_gt(SPEED_STEPS), trajectory_speed_outputs),
     )
 }
-# planning flavour -> its planning tasks (the perception tasks are shared by every flavour)
+# planning flavour -> its planning tasks (the perception tasks are shared by every flavour); their `outputs` together
+# form `predict`'s "plan" entries
 FLAVOURS = {"trajectory": ("plan",), "path_speed": ("path", "traj")}
 PERCEPTION = tuple(name for name, spec in TASKS.items() if spec.perception)
 

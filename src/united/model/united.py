@@ -50,22 +50,6 @@ EGO_STATUS_SCALE = (10.0, 10.0, 2.0, 2.0)  # vx, vy [m/s], ax, ay [m/s^2]: O(1) 
 EGO_STATUS_INPUTS = {"full": (1.0, 1.0, 1.0, 1.0), "velocity": (1.0, 1.0, 0.0, 0.0), "none": None}
 
 
-def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
-    """(..., P, 2) waypoints from the ego origin -> (..., P, 3) x, y, yaw: the tangent at each waypoint, i.e. the
-    mean of its two adjacent unit chords (exact on a circular arc; the last waypoint uses its own chord). Where the
-    trajectory does not move, the previous yaw is kept (0, the ego heading, before the first move)."""
-    q = torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)  # (..., P + 1, 2)
-    chord = q[..., 1:, :] - q[..., :-1, :]  # (..., P, 2) k-1 -> k
-    unit = chord / chord.norm(dim=-1, keepdim=True).clamp(min=1e-9)
-    tangent = unit + torch.cat([unit[..., 1:, :], unit[..., -1:, :]], dim=-2)  # (..., P, 2)
-    moving = tangent.norm(dim=-1) > 1e-6
-    yaw = torch.atan2(tangent[..., 1], tangent[..., 0])
-    index = torch.arange(1, yaw.shape[-1] + 1, device=yaw.device)
-    last_moving = torch.where(moving, index, 0).cummax(dim=-1).values  # 0: not moved yet
-    yaw = torch.cat([torch.zeros_like(yaw[..., :1]), yaw], dim=-1).gather(-1, last_moving)
-    return torch.cat([points, yaw.unsqueeze(-1)], dim=-1)
-
-
 class UniTeD(nn.Module):
     """The full model; ``loss_dict = model(batch)`` trains, ``model.predict(batch, memory)`` streams inference.
 
@@ -469,31 +453,19 @@ class UniTeD(nn.Module):
 
     def perception_outputs(self, last: dict) -> dict:
         """The prediction entries of every perception task (its ``TaskSpec.outputs``) from the last block."""
-        out = {}
-        for name, spec in self.specs.items():
-            if spec.perception:
-                out.update(spec.outputs(name, last))
-        return out
+        return self.task_outputs(last, "perception")
 
     def plan_outputs(self, last: dict) -> dict:
-        """Highest-scoring candidate per group; yaw from the waypoint direction; B2D adds path and speed."""
+        """The planning entries of the flavour's planning groups (their ``TaskSpec.outputs``): the selected
+        trajectory, its candidates and scores, and what the flavour adds (path_speed: the path and the speed)."""
+        return self.task_outputs(last, "planning")
 
-        def select(group):
-            cand, score = last[group]["anchor"], last[group]["logits"][..., 0].sigmoid()  # (B, N, P, 2), (B, N)
-            return cand, score, cand[torch.arange(cand.shape[0]), score.argmax(dim=1)]
-
-        if self.plan_tasks == ("plan",):
-            cand, score, best = select("plan")
-            return {"traj": yaw_from_waypoints(best), "candidates": cand, "scores": score}
-        cand, score, best = select("traj")
-        path_cand, path_score, path = select("path")
-        prev = torch.cat([torch.zeros_like(best[:, :1]), best[:, :-1]], dim=1)
-        return {
-            "traj": yaw_from_waypoints(best),
-            "candidates": cand,
-            "scores": score,
-            "path": path,
-            "path_candidates": path_cand,
-            "path_scores": path_score,
-            "speed": (best - prev).norm(dim=-1) / FRAME_INTERVAL,
-        }
+    def task_outputs(self, last: dict, role: str) -> dict:
+        out = {}
+        for name, spec in self.specs.items():
+            if spec.role == role:
+                entries = spec.outputs(name, last)
+                if clash := out.keys() & entries.keys():
+                    raise ValueError(f"UniTeD: task {name!r} gives the {role} outputs {sorted(clash)} again")
+                out.update(entries)
+        return out
