@@ -196,7 +196,7 @@ def main() -> None:
     )
     p.add_argument("--freeze-backbone", action="store_true", help="untrained, cached image features")
     p.add_argument("--free-queries", action="store_true", help="free latents into the last block's heads, no decoder")
-    p.add_argument("overrides", nargs="*", help="extra Hydra overrides, e.g. model.net.loss_weights.map/pts=5")
+    p.add_argument("overrides", nargs="*", help="extra Hydra overrides, e.g. 'model.net.loss_weights={map/pts: 5}'")
     args = p.parse_args()
     ensure_synthetic(args.world, scenes=10, seed=0, rig="nuscenes6", frames=10, image_size=(64, 128))
     cfg = compose_default(args.world, args.lr, [f"seed={args.seed}", *args.overrides])

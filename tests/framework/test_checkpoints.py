@@ -19,6 +19,7 @@ from united.eval import evaluate
 from united.runtime import build_datamodule, resolved_config
 from united.train import train
 from united.utils.checkpoint import (
+    ADDED_NET_OPTIONS,
     CheckpointError,
     CheckpointMismatchError,
     UnsafeCheckpointError,
@@ -182,12 +183,30 @@ def test_a_checkpoint_of_the_retired_size_presets_loads_as_the_same_network(genu
     assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), system.state_dict().values()))
 
 
-def test_a_checkpoint_written_before_the_ego_status_option_loads_reading_the_full_status(make_cfg, tmp_path):
+@pytest.mark.parametrize(
+    "option, stored_value",
+    [(option, None) for option in ADDED_NET_OPTIONS] + [("loss_weights", {"map/pts": 5.0})],
+)
+def test_a_checkpoint_written_before_an_option_was_added_loads_as_it_was_trained(
+    make_cfg, tmp_path, option, stored_value
+):
+    """Its config lacks the option, or holds overrides of the Python defaults of then: the option gets the values
+    such checkpoints were trained with, so the same network is rebuilt, its normaliser ranges (buffers that no
+    state dict holds) and loss weights included."""
+    trained = ADDED_NET_OPTIONS[option] if stored_value is None else {**ADDED_NET_OPTIONS[option], **stored_value}
     cfg = make_cfg("train")
+    OmegaConf.update(cfg, f"model.net.{option}", trained, merge=False)
     old = resolved_config(cfg)
-    del old["model"]["net"]["ego_status"]  # what a checkpoint of an earlier version stores
+    old["model"]["net"].pop(option)  # what a checkpoint of an earlier version stores
+    if stored_value is not None:
+        old["model"]["net"][option] = stored_value
     system = hydra.utils.instantiate(cfg.model)
     torch.save({"state_dict": system.state_dict(), "united_config": old}, tmp_path / "old.ckpt")
     loaded, stored = united.load_checkpoint(tmp_path / "old.ckpt")
-    assert stored.model.net.ego_status == "full" and loaded.net.ego_embed is not None
-    assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), system.state_dict().values()))
+    assert OmegaConf.to_container(stored.model.net) == resolved_config(cfg)["model"]["net"]
+    assert loaded.net.criterion.weights == system.net.criterion.weights
+    for got, want in (
+        (loaded.state_dict(), system.state_dict()),
+        (dict(loaded.named_buffers()), dict(system.named_buffers())),
+    ):
+        assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)

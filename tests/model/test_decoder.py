@@ -3,22 +3,19 @@ masked attention, iterative refinement."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import torch
-from omegaconf import OmegaConf
 from torch import nn
 
 from united.model.blocks import Attention, DecoderBlock, Tokens, modulate
 from united.model.decoder import DecoderInputs, UnifiedDiffusionDecoder
 from united.model.deform_attn import MultiViewFeatures
 from united.model.normalize import AnchorNormalizer
+from united.utils.instantiate import network_config
 
 C = 32
-PAPER_DECODER = OmegaConf.to_container(
-    OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "model" / "net" / "paper.yaml").decoder
-)
+PAPER = network_config("paper")
+PAPER_DECODER = PAPER["decoder"]
 
 
 class Spatial(nn.Module):
@@ -131,7 +128,7 @@ def tiny_decoder(tasks, **kw) -> UnifiedDiffusionDecoder:
     options = {**PAPER_DECODER, "num_freqs": 2, **kw}
     return UnifiedDiffusionDecoder(
         tasks,
-        AnchorNormalizer(),
+        AnchorNormalizer(**PAPER["normalizer"]),
         dim=C,
         num_blocks=2,
         num_heads=4,

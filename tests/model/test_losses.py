@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from united.model.losses import UniTeDCriterion, gaussian_focal_loss, sigmoid_focal_loss
 from united.model.matching import hungarian, map_permutations, nearest_anchor
 from united.model.normalize import AnchorNormalizer, encode_box
 from united.model.tasks import flavour_tasks
+from united.utils.instantiate import network_config
 
 torch.manual_seed(0)
+
+
+def criterion() -> UniTeDCriterion:
+    """The criterion of the trajectory flavour with the ranges and weights of conf/model/net."""
+    net = network_config()
+    return UniTeDCriterion(AnchorNormalizer(**net["normalizer"]), flavour_tasks("trajectory"), net["loss_weights"])
 
 
 def test_hungarian_picks_the_obvious_assignment():
@@ -43,7 +51,7 @@ def map_batch(points, labels):
 
 
 def test_map_loss_is_invariant_to_gt_point_order():
-    crit = UniTeDCriterion(AnchorNormalizer(), flavour_tasks("trajectory"))
+    crit = criterion()
     s = torch.linspace(-5, 5, 20)
     line = torch.stack([s, 0.1 * s**2], -1)
     angle = torch.linspace(0, 2 * torch.pi, 20)
@@ -69,7 +77,7 @@ def test_map_loss_is_invariant_to_gt_point_order():
 
 
 def test_detection_matching_and_padding_mask():
-    crit = UniTeDCriterion(AnchorNormalizer(), flavour_tasks("trajectory"))
+    crit = criterion()
     gt_boxes = torch.tensor([[[10.0, 0, 0, 4, 2, 1.5, 0], [-10.0, 5, 0, 4, 2, 1.5, 0]]])
     vel = torch.zeros(1, 2, 2)
     batch = {
@@ -96,7 +104,7 @@ def test_detection_matching_and_padding_mask():
 
 
 def test_motion_best_mode_and_planning_winner_takes_all():
-    crit = UniTeDCriterion(AnchorNormalizer(), flavour_tasks("trajectory"))
+    crit = criterion()
     anchors = torch.stack([torch.zeros(8, 2), torch.stack([torch.arange(1.0, 9), torch.zeros(8)], -1)])
     gt = torch.stack([torch.arange(1.0, 9) * 1.1, torch.zeros(8)], -1)[None]
     assert nearest_anchor(anchors[None], gt, torch.ones(1, 8, dtype=bool)).tolist() == [1]
@@ -110,3 +118,10 @@ def test_motion_best_mode_and_planning_winner_takes_all():
     batch["gt_plan_mask"] = torch.zeros(1, 8, dtype=bool)
     empty = crit.trajectory("plan", {"plan": pred}, batch, anchors)
     assert float(empty["plan/reg"]) == 0.0 and float(empty["plan/cls"]) == 0.0
+
+
+def test_a_missing_loss_weight_is_named():
+    net = network_config()
+    weights = {k: v for k, v in net["loss_weights"].items() if k != "plan/cls"}
+    with pytest.raises(ValueError, match="loss_weights has no 'plan/cls'"):
+        UniTeDCriterion(AnchorNormalizer(**net["normalizer"]), flavour_tasks("trajectory"), weights)

@@ -6,11 +6,14 @@ import pytest
 import torch
 
 from united.model.normalize import AnchorNormalizer, decode_box, encode_box
+from united.utils.instantiate import network_config
+
+RANGES = network_config()["normalizer"]  # conf/model/net/paper.yaml: the ranges checked below
 
 
 @pytest.fixture
 def norm():
-    return AnchorNormalizer()
+    return AnchorNormalizer(**RANGES)
 
 
 def uniform(lo, hi, n, seed):
@@ -63,9 +66,11 @@ def test_float32_round_trips(norm):
 
 def test_bad_options_and_shapes_raise(norm):
     with pytest.raises(ValueError, match="map_range x"):
-        AnchorNormalizer(map_range=(30.0, -30.0, -15.0, 15.0))
+        AnchorNormalizer(**{**RANGES, "map_range": (30.0, -30.0, -15.0, 15.0)})
     with pytest.raises(ValueError, match="plan_range must be"):
-        AnchorNormalizer(plan_range=(0.0, 1.0))
+        AnchorNormalizer(**{**RANGES, "plan_range": (0.0, 1.0)})
+    with pytest.raises(ValueError, match="size_range needs positive sizes"):
+        AnchorNormalizer(**{**RANGES, "size_range": (0.0, 20.0)})
     with pytest.raises(ValueError, match="last dim must be 11"):
         norm.encode(torch.zeros(3, 10), "agent")
     with pytest.raises(ValueError, match="unknown space 'lane'"):

@@ -42,3 +42,26 @@ ego_dropout: 0.0
 # the fraction of training samples whose pass is a later pass of the inference schedule, fed by the earlier passes
 # run without grad (UniTeD.unrolled); 0: every sample at a random level from the noisy anchors (DiffusionDrive)
 unroll_prob: 0.0
+# the min-max ranges of the diffusion spaces (AnchorNormalizer), ego frame (x forward, y left), metres; the paper
+# gives none
+normalizer:
+  bev_range: [-50.0, 50.0, -50.0, 50.0]  # agent x, y: the 100 m BEV square around the ego (our choice)
+  z_range: [-5.0, 5.0]  # agent z (our choice)
+  size_range: [0.1, 20.0]  # agent w, l, h, diffused as their logs (our choice)
+  vel_max: 20.0  # agent |vx|, |vy|, |vz| in m/s (our choice)
+  map_range: [-30.0, 30.0, -15.0, 15.0]  # SparseDrive's 60 x 30 m map ROI (roi_size, sparsedrive_small_stage1.py)
+  plan_range: [-1.2, 55.7, -20.0, 26.0]  # DiffusionDrive's norm_odo: the NAVSIM train-split extremes
+  path_range: [-2.0, 22.0, -20.0, 20.0]  # the 20 m Bench2Drive path with margins (our choice)
+# loss term -> weight (appendix "Training Objective"; SparseDrive's projects/configs/sparsedrive_small_stage2.py); a
+# planning group without weights of its own takes those of plan/
+loss_weights:
+  det/cls: 2.0  # det_head loss_cls FocalLoss
+  det/box: 0.25  # det_head loss_reg SparseBox3DLoss L1
+  det/cns: 1.0  # det_head loss_reg centerness
+  det/yns: 1.0  # det_head loss_reg yawness
+  map/cls: 1.0  # map_head loss_cls FocalLoss
+  map/pts: 10.0  # map_head loss_reg SparseLineLoss L1
+  motion/cls: 0.2  # motion_plan_head motion_loss_cls
+  motion/reg: 0.2  # motion_plan_head motion_loss_reg
+  plan/cls: 0.5  # motion_plan_head plan_loss_cls
+  plan/reg: 1.0  # motion_plan_head plan_loss_reg

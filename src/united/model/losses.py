@@ -16,18 +16,6 @@ from torch import nn
 from united.model.matching import focal_cost, hungarian, map_permutations, min_order_l1, nearest_anchor
 from united.model.normalize import COS_YAW, SIN_YAW, AnchorNormalizer, encode_box
 
-DEFAULT_WEIGHTS = {
-    "det/cls": 2.0,
-    "det/box": 0.25,
-    "det/cns": 1.0,
-    "det/yns": 1.0,
-    "map/cls": 1.0,
-    "map/pts": 10.0,
-    "motion/cls": 0.2,
-    "motion/reg": 0.2,
-    "plan/cls": 0.5,
-    "plan/reg": 1.0,
-}
 BOX_REG_WEIGHTS = (2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 BOX_COST_WEIGHTS = (2.0, 2.0, 2.0, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0)  # SparseDrive: yaw and velocity not in the cost
 
@@ -68,16 +56,17 @@ class UniTeDCriterion(nn.Module):
     method its ``TaskSpec.loss`` names, called as ``loss(criterion, name, block, batch, prior)``.
     """
 
-    def __init__(self, normalizer: AnchorNormalizer, tasks, weights: dict[str, float] | None = None):
-        """tasks: the model's TaskSpecs; a planning group's terms default to the weights of "plan"."""
+    def __init__(self, normalizer: AnchorNormalizer, tasks, weights: dict[str, float]):
+        """tasks: the model's TaskSpecs; weights: loss term -> weight (conf/model/net/paper.yaml ``loss_weights``),
+        a planning group's terms defaulting to the weights of "plan"."""
         super().__init__()
         self.normalizer = normalizer
         self.tasks = tuple(tasks)
         self.spaces = {spec.name: spec.space for spec in self.tasks}  # the normaliser range of each task
-        self.weights = {**DEFAULT_WEIGHTS, **(weights or {})}
+        self.weights = dict(weights)
         for spec in self.tasks:
             for term in ("cls", "reg") if not spec.perception else ():
-                self.weights.setdefault(f"{spec.name}/{term}", self.weights[f"plan/{term}"])
+                self.weights.setdefault(f"{spec.name}/{term}", self.weight(f"plan/{term}"))
         self.register_buffer("box_reg_w", torch.tensor(BOX_REG_WEIGHTS), persistent=False)
         self.register_buffer("box_cost_w", torch.tensor(BOX_COST_WEIGHTS), persistent=False)
 
@@ -90,9 +79,14 @@ class UniTeDCriterion(nn.Module):
                 if spec.name in out:  # the separate layout's decoders each output some of the tasks
                     parts.update(spec.loss(self, spec.name, out, batch, priors[spec.name]))
             for k, v in parts.items():
-                terms[k] = terms.get(k, 0.0) + self.weights[k] * v
+                terms[k] = terms.get(k, 0.0) + self.weight(k) * v
         terms["loss"] = sum(terms.values())
         return terms
+
+    def weight(self, term: str) -> float:
+        if term not in self.weights:
+            raise ValueError(f"UniTeDCriterion: loss_weights has no {term!r} (given: {sorted(self.weights)})")
+        return self.weights[term]
 
     # ---------------------------------------------------------------- detection + motion
     def match_agents(self, pred: dict, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -60,30 +60,35 @@ def _xy_bounds(name: str, rng: tuple[float, float, float, float]) -> tuple[list[
 class AnchorNormalizer(nn.Module):
     """Metric <-> diffusion-space maps for agent boxes, map polylines, plan waypoints and the ego path.
 
-    Defaults (the paper gives none): agents use the 100 m BEV square, z in [-5, 5] m, log sizes in
-    [log 0.1, log 20] m, |v| <= vel_max m/s, sin/cos unchanged; maps use SparseDrive's 60 x 30 m ROI; plans use
-    DiffusionDrive's NAVSIM train-split extremes; the 20 m path spans x in [-2, 22], y in [-20, 20].
+    The ranges live in conf/model/net/paper.yaml (``normalizer``, each with its source): agents span ``bev_range``
+    in x, y, ``z_range``, log sizes over ``size_range`` (metres) and |v| <= ``vel_max`` m/s, sin/cos unchanged;
+    ``map_range``, ``plan_range`` and ``path_range`` span the map polylines, the plan waypoints and the ego path.
     """
 
     SPACES = ("agent", "map", "plan", "path")  # a task diffuses in one of them (TaskSpec.space)
 
     def __init__(
         self,
-        bev_range: tuple[float, float, float, float] = (-50.0, 50.0, -50.0, 50.0),
-        z_range: tuple[float, float] = (-5.0, 5.0),
-        vel_max: float = 20.0,
-        map_range: tuple[float, float, float, float] = (-30.0, 30.0, -15.0, 15.0),
-        plan_range: tuple[float, float, float, float] = (-1.2, 55.7, -20.0, 26.0),
-        path_range: tuple[float, float, float, float] = (-2.0, 22.0, -20.0, 20.0),
-        log_size_range: tuple[float, float] = (math.log(0.1), math.log(20.0)),
+        bev_range: tuple[float, float, float, float],
+        z_range: tuple[float, float],
+        size_range: tuple[float, float],
+        vel_max: float,
+        map_range: tuple[float, float, float, float],
+        plan_range: tuple[float, float, float, float],
+        path_range: tuple[float, float, float, float],
     ):
         super().__init__()
         bev_lo, bev_hi = _xy_bounds("bev_range", bev_range)
         _check_range("z_range", *z_range)
-        _check_range("log_size_range", *log_size_range)
+        _check_range("size_range", *size_range)
+        if size_range[0] <= 0:
+            raise ValueError(
+                f"AnchorNormalizer: size_range needs positive sizes (their logs are diffused), got {size_range}"
+            )
+        log_size = (math.log(size_range[0]), math.log(size_range[1]))
         _check_range("vel_max", -vel_max, vel_max)
-        agent_lo = bev_lo + [z_range[0]] + [log_size_range[0]] * 3 + [-1.0, -1.0] + [-vel_max] * 3
-        agent_hi = bev_hi + [z_range[1]] + [log_size_range[1]] * 3 + [1.0, 1.0] + [vel_max] * 3
+        agent_lo = bev_lo + [z_range[0]] + [log_size[0]] * 3 + [-1.0, -1.0] + [-vel_max] * 3
+        agent_hi = bev_hi + [z_range[1]] + [log_size[1]] * 3 + [1.0, 1.0] + [vel_max] * 3
         self._register("agent", agent_lo, agent_hi)
         self._register("map", *_xy_bounds("map_range", map_range))
         self._register("plan", *_xy_bounds("plan_range", plan_range))

@@ -53,7 +53,7 @@ EGO_STATUS_INPUTS = {"full": (1.0, 1.0, 1.0, 1.0), "velocity": (1.0, 1.0, 0.0, 0
 class UniTeD(nn.Module):
     """The full model; ``loss_dict = model(batch)`` trains, ``model.predict(batch, memory)`` streams inference.
 
-    Every argument but `normalizer` and `loss_weights` is required: the values live in conf/ (the sizes in
+    Every argument is required: the values live in conf/ (the sizes, ranges and loss weights in
     conf/model/net/*.yaml, the rest in the domain groups), nested modules may be given built.
 
     Args:
@@ -72,8 +72,7 @@ class UniTeD(nn.Module):
             embedding is dropped, not zeroed: zero is a real speed), so the cameras must carry the decision too.
         unroll_prob: the fraction of training samples that train a later pass of the inference schedule on the
             input inference gives it (`unrolled`); 0 trains every sample at a random level from the noisy anchors.
-        normalizer: AnchorNormalizer or its kwargs (None: its documented ranges); loss_weights: overrides of
-            losses.DEFAULT_WEIGHTS.
+        normalizer: AnchorNormalizer or its kwargs (its ranges); loss_weights: loss term -> weight.
     """
 
     def __init__(
@@ -97,8 +96,8 @@ class UniTeD(nn.Module):
         ego_status: str,
         ego_dropout: float,
         unroll_prob: float,
-        normalizer=None,
-        loss_weights: dict | None = None,
+        normalizer,
+        loss_weights: dict,
     ):
         super().__init__()
         if refine_from not in REFINE_CHOICES:

@@ -211,15 +211,46 @@ def _upgrade_preset_net(stored: dict, path: Path) -> dict:
     return {**stored, "model": {**stored["model"], "net": net}}
 
 
-# network options added after checkpoints were written -> how those checkpoints behave (what they were trained with)
-ADDED_NET_OPTIONS = {"ego_status": "full", "ego_dropout": 0.0, "unroll_prob": 0.0}
+# network options added after checkpoints were written -> how those checkpoints behave (what they were trained with):
+# a frozen record of the values when each option was added, not a second home of today's conf/model/net values;
+# normalizer and loss_weights were Python defaults before, and a stored mapping held overrides of them
+ADDED_NET_OPTIONS = {
+    "ego_status": "full",
+    "ego_dropout": 0.0,
+    "unroll_prob": 0.0,
+    "normalizer": {
+        "bev_range": [-50.0, 50.0, -50.0, 50.0],
+        "z_range": [-5.0, 5.0],
+        "size_range": [0.1, 20.0],
+        "vel_max": 20.0,
+        "map_range": [-30.0, 30.0, -15.0, 15.0],
+        "plan_range": [-1.2, 55.7, -20.0, 26.0],
+        "path_range": [-2.0, 22.0, -20.0, 20.0],
+    },
+    "loss_weights": {
+        "det/cls": 2.0,
+        "det/box": 0.25,
+        "det/cns": 1.0,
+        "det/yns": 1.0,
+        "map/cls": 1.0,
+        "map/pts": 10.0,
+        "motion/cls": 0.2,
+        "motion/reg": 0.2,
+        "plan/cls": 0.5,
+        "plan/reg": 1.0,
+    },
+}
 
 
 def _add_new_options(stored: dict) -> dict:
     net = stored.get("model", {}).get("net")
     if not isinstance(net, dict):
         return stored
-    return {**stored, "model": {**stored["model"], "net": {**ADDED_NET_OPTIONS, **net}}}
+    added = {
+        key: {**value, **(net.get(key) or {})} if isinstance(value, dict) else net.get(key, value)
+        for key, value in ADDED_NET_OPTIONS.items()
+    }
+    return {**stored, "model": {**stored["model"], "net": {**net, **added}}}
 
 
 def stored_config(checkpoint: dict, path: str | Path) -> DictConfig:

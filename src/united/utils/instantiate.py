@@ -60,11 +60,16 @@ def _merge(base: dict, extra: dict) -> dict:
     return out
 
 
+def network_config(net: str = "cpu", overrides: Sequence[str] = ()) -> dict:
+    """The arguments of the network of conf/model/net/<net>.yaml as ``python -m united.train model/net=<net>
+    [overrides]`` composes them, resolved, without its anchor files: for code that builds its parts (tests)."""
+    return copy.deepcopy(_network_config(net, tuple(overrides)))
+
+
 def build_network(anchors: dict, net: str = "cpu", overrides: Sequence[str] = (), **kwargs):
-    """The UniTeD network of conf/model/net/<net>.yaml as ``python -m united.train model/net=<net> [overrides]``
-    composes it, on the given ``anchors`` (task -> array or file), for code outside the entry points (tests,
-    benchmarks); ``kwargs`` are merged into its arguments (dicts key by key)."""
-    config = _merge(copy.deepcopy(_network_config(net, tuple(overrides))), kwargs)
+    """The UniTeD network of `network_config(net, overrides)` on the given ``anchors`` (task -> array or file), for
+    code outside the entry points (tests, benchmarks); ``kwargs`` are merged into its arguments (dicts key by key)."""
+    config = _merge(network_config(net, overrides), kwargs)
     del config["_target_"], config["_convert_"]  # united.model.UniTeD, built here with the caller's anchors
     built = {k: hydra.utils.instantiate(v) if isinstance(v, dict) and "_target_" in v else v for k, v in config.items()}
     return UniTeD(anchors=anchors, **built)
