@@ -223,7 +223,7 @@ def main() -> None:
     )
     p.add_argument("--freeze-backbone", action="store_true", help="untrained, cached image features")
     p.add_argument("--free-queries", action="store_true", help="free latents into the last block's heads, no decoder")
-    p.add_argument("overrides", nargs="*", help="extra Hydra overrides, e.g. model.net.loss_weights.map/pts=5")
+    p.add_argument("overrides", nargs="*", help="extra Hydra overrides, e.g. 'model.net.loss_weights={map/pts: 5}'")
     p.add_argument("--ckpt", help="score this trained checkpoint's --split clips instead of overfitting")
     p.add_argument("--split", choices=("val", "test"), default="val")
     args = p.parse_args()

@@ -50,26 +50,10 @@ EGO_STATUS_SCALE = (10.0, 10.0, 2.0, 2.0)  # vx, vy [m/s], ax, ay [m/s^2]: O(1) 
 EGO_STATUS_INPUTS = {"full": (1.0, 1.0, 1.0, 1.0), "velocity": (1.0, 1.0, 0.0, 0.0), "none": None}
 
 
-def yaw_from_waypoints(points: torch.Tensor) -> torch.Tensor:
-    """(..., P, 2) waypoints from the ego origin -> (..., P, 3) x, y, yaw: the tangent at each waypoint, i.e. the
-    mean of its two adjacent unit chords (exact on a circular arc; the last waypoint uses its own chord). Where the
-    trajectory does not move, the previous yaw is kept (0, the ego heading, before the first move)."""
-    q = torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)  # (..., P + 1, 2)
-    chord = q[..., 1:, :] - q[..., :-1, :]  # (..., P, 2) k-1 -> k
-    unit = chord / chord.norm(dim=-1, keepdim=True).clamp(min=1e-9)
-    tangent = unit + torch.cat([unit[..., 1:, :], unit[..., -1:, :]], dim=-2)  # (..., P, 2)
-    moving = tangent.norm(dim=-1) > 1e-6
-    yaw = torch.atan2(tangent[..., 1], tangent[..., 0])
-    index = torch.arange(1, yaw.shape[-1] + 1, device=yaw.device)
-    last_moving = torch.where(moving, index, 0).cummax(dim=-1).values  # 0: not moved yet
-    yaw = torch.cat([torch.zeros_like(yaw[..., :1]), yaw], dim=-1).gather(-1, last_moving)
-    return torch.cat([points, yaw.unsqueeze(-1)], dim=-1)
-
-
 class UniTeD(nn.Module):
     """The full model; ``loss_dict = model(batch)`` trains, ``model.predict(batch, memory)`` streams inference.
 
-    Every argument but `normalizer` and `loss_weights` is required: the values live in conf/ (the sizes in
+    Every argument is required: the values live in conf/ (the sizes, ranges and loss weights in
     conf/model/net/*.yaml, the rest in the domain groups), nested modules may be given built.
 
     Args:
@@ -88,8 +72,7 @@ class UniTeD(nn.Module):
             embedding is dropped, not zeroed: zero is a real speed), so the cameras must carry the decision too.
         unroll_prob: the fraction of training samples that train a later pass of the inference schedule on the
             input inference gives it (`unrolled`); 0 trains every sample at a random level from the noisy anchors.
-        normalizer: AnchorNormalizer or its kwargs (None: its documented ranges); loss_weights: overrides of
-            losses.DEFAULT_WEIGHTS.
+        normalizer: AnchorNormalizer or its kwargs (its ranges); loss_weights: loss term -> weight.
     """
 
     def __init__(
@@ -113,8 +96,8 @@ class UniTeD(nn.Module):
         ego_status: str,
         ego_dropout: float,
         unroll_prob: float,
-        normalizer=None,
-        loss_weights: dict | None = None,
+        normalizer,
+        loss_weights: dict,
     ):
         super().__init__()
         if refine_from not in REFINE_CHOICES:
@@ -469,31 +452,19 @@ class UniTeD(nn.Module):
 
     def perception_outputs(self, last: dict) -> dict:
         """The prediction entries of every perception task (its ``TaskSpec.outputs``) from the last block."""
-        out = {}
-        for name, spec in self.specs.items():
-            if spec.perception:
-                out.update(spec.outputs(name, last))
-        return out
+        return self.task_outputs(last, "perception")
 
     def plan_outputs(self, last: dict) -> dict:
-        """Highest-scoring candidate per group; yaw from the waypoint direction; B2D adds path and speed."""
+        """The planning entries of the flavour's planning groups (their ``TaskSpec.outputs``): the selected
+        trajectory, its candidates and scores, and what the flavour adds (path_speed: the path and the speed)."""
+        return self.task_outputs(last, "planning")
 
-        def select(group):
-            cand, score = last[group]["anchor"], last[group]["logits"][..., 0].sigmoid()  # (B, N, P, 2), (B, N)
-            return cand, score, cand[torch.arange(cand.shape[0]), score.argmax(dim=1)]
-
-        if self.plan_tasks == ("plan",):
-            cand, score, best = select("plan")
-            return {"traj": yaw_from_waypoints(best), "candidates": cand, "scores": score}
-        cand, score, best = select("traj")
-        path_cand, path_score, path = select("path")
-        prev = torch.cat([torch.zeros_like(best[:, :1]), best[:, :-1]], dim=1)
-        return {
-            "traj": yaw_from_waypoints(best),
-            "candidates": cand,
-            "scores": score,
-            "path": path,
-            "path_candidates": path_cand,
-            "path_scores": path_score,
-            "speed": (best - prev).norm(dim=-1) / FRAME_INTERVAL,
-        }
+    def task_outputs(self, last: dict, role: str) -> dict:
+        out = {}
+        for name, spec in self.specs.items():
+            if spec.role == role:
+                entries = spec.outputs(name, last)
+                if clash := out.keys() & entries.keys():
+                    raise ValueError(f"UniTeD: task {name!r} gives the {role} outputs {sorted(clash)} again")
+                out.update(entries)
+        return out
