@@ -23,6 +23,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from united.data.schema import FRAME_DT
 from united.model.ars import AnchorRefresh
 from united.model.backbone import ImageBackbone
 from united.model.blocks import Tokens, mlp
@@ -42,7 +43,6 @@ PARADIGM_CHOICES = {
     "planning": ("diffusion", "regression"),
 }
 REFINE_CHOICES = ("anchor", "sample")  # what the first decoder block's heads refine (module docstring)
-FRAME_INTERVAL = 0.5  # seconds per waypoint of the planning / speed targets
 EGO_STATUS_SCALE = (10.0, 10.0, 2.0, 2.0)  # vx, vy [m/s], ax, ay [m/s^2]: O(1) inputs for the ego-status MLP
 # what of the ego status the planning queries read: all of it (NAVSIM's agents), the velocity, or nothing, so that
 # the cameras must carry the stop / go decision (the ego-status shortcut: Li et al., CVPR 2024; benchmarks/README.md
@@ -211,7 +211,7 @@ class UniTeD(nn.Module):
             self.queue_len,
             self.memory_mode,
             box_tasks=tuple(t for t, spec in self.specs.items() if spec.box),
-            frame_interval=FRAME_INTERVAL,
+            frame_interval=FRAME_DT,
         )
 
     # ------------------------------------------------------------------ shared pieces
