@@ -16,6 +16,9 @@ Choices where the paper is silent (one line each):
   noisy sample x_t enters through the query embedding and the keypoints. DiffusionDrive adds them to x_t itself
   ("sample"); then the heads must learn to cancel the noise waypoint by waypoint, and within the CPU budget the
   trajectories stayed jagged (benchmarks/README.md, "Planner diagnosis").
+- unroll_prob: the paper trains every sample from noisy anchors (Eq. (1)), so its t = 0 pass never sees the first
+  pass's prediction it gets at inference; the paper preset keeps that (0), the CPU default trains half the samples on
+  the unrolled input (0.5, measured in docs/experiments.md).
 """
 
 from __future__ import annotations
@@ -361,7 +364,7 @@ class UniTeD(nn.Module):
         """A fraction ``unroll_prob`` of the samples trains a later pass j >= 1 of the inference schedule on the
         input that inference gives it: passes 0..j-1 run without grad from the noisy start (DDIM + ARS), as in
         predict(). Without it the t = 0 pass only ever sees x_t near the anchors, while at inference it gets the
-        first pass's prediction (docs/experiments.md, "perception overfit")."""
+        first pass's prediction (docs/experiments.md, "unrolled training closes the inference gap")."""
         B, steps = t.shape[0], self.schedule()
         j = int(torch.randint(1, len(steps), ()))
         with torch.no_grad():
