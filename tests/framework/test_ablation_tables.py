@@ -81,6 +81,23 @@ def test_replicas_are_averaged_with_their_spread_and_failures_counted(tmp_path):
     assert "seed" not in table.splitlines()[2]  # replicas are averaged, not columns
 
 
+@pytest.mark.parametrize(
+    ("key", "recorded", "paper"),
+    [("ars.enabled", ["False", "True"], ["false", "true"]), ("ars.planning", ["0", "0.5"], ["0", "0.50"])],
+)
+def test_paper_rows_are_matched_by_value_as_hydra_records_the_override(tmp_path, key, recorded, paper):
+    """Hydra writes a swept ``false`` into the job's overrides as ``False``: the paper's row must still be found."""
+    sweep = fake_sweep(tmp_path, [({key: v, "ckpt_path": "a"}, {"test/pdms": 0.5}) for v in recorded])
+    rows, swept = collect_runs(sweep)
+    table = ablation_table(
+        rows,
+        swept,
+        {"name": "T", "split": "test", "key": key, "paper": {p: {"pdms": 80.0 + i} for i, p in enumerate(paper)}},
+    )
+    lines = [line for line in table.splitlines() if line.startswith(tuple(f"| {v} |" for v in recorded))]
+    assert [line.rsplit("|", 2)[1].strip() for line in lines] == ["80.0", "81.0"]
+
+
 def test_inference_sweep_on_a_checkpoint_writes_the_table(trained_run, tiny_world, tmp_path):
     cfg, _ = trained_run
     ckpt = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"

@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import yaml
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
@@ -79,6 +80,12 @@ def mean_std(values: list[float]) -> tuple[float, float]:
     return mean, math.sqrt(var)
 
 
+def _parsed(value: Any) -> Any:
+    """An override's value as YAML reads it: Hydra records a swept ``false`` as ``False`` and ``0.50`` as ``0.5``
+    in a job's overrides, so the paper's row names are matched by value, not by spelling."""
+    return yaml.safe_load(str(value))
+
+
 def ablation_table(rows: list[dict[str, Any]], swept: list[str], ablation: dict[str, Any]) -> str:
     """Markdown: one line per setting of the swept options other than the replica keys, each metric as
     mean ± std over its replicas (NAVSIM terms in percent, as the paper), then the paper's value for the row named
@@ -100,7 +107,8 @@ def ablation_table(rows: list[dict[str, Any]], swept: list[str], ablation: dict[
         for m in metrics:
             values = [float(r[f"{split}/{m}"]) * (100 if m in PERCENT else 1) for r in done if f"{split}/{m}" in r]
             cells.append("{:.2f} ± {:.2f}".format(*mean_std(values)) if values else "")
-        reference = paper.get(str(dict(zip(swept, setting)).get(key)), {})
+        value = _parsed(dict(zip(swept, setting)).get(key))
+        reference = next((ref for name, ref in paper.items() if _parsed(name) == value), {})
         cells += [f"{reference[m]}" if m in reference else "" for m in metrics if m in PERCENT]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
