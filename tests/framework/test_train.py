@@ -63,6 +63,17 @@ def test_report_prints_table_next_to_baselines(make_cfg, capsys):
     assert str(Path(cfg.paths.output_dir) / "metrics.json") in printed
 
 
+def test_eval_of_a_checkpoint_prints_what_its_training_run_printed(trained_run, make_cfg):
+    """The validation noise does not depend on where training left the generator (the run validated its last
+    epoch's weights, which last.ckpt holds)."""
+    cfg, trained = trained_run
+    ckpt = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    scored = evaluate(make_cfg("eval", [f"ckpt_path={ckpt}"], out="rescore"))
+    keys = sorted(k for k in trained if k.startswith("val/"))
+    assert "val/openloop/l2_avg" in keys
+    assert {k: scored[k] for k in keys} == pytest.approx({k: trained[k] for k in keys}, rel=0, abs=0, nan_ok=True)
+
+
 def test_eval_checkpoint_and_baseline_agent(trained_run, make_cfg, monkeypatch):
     ckpt = Path(trained_run[0].paths.output_dir) / "checkpoints" / "last.ckpt"
     eval_cfg = make_cfg("eval", [f"ckpt_path={ckpt}", "submission=true"], out="eval")

@@ -80,16 +80,19 @@ class DrivingSystem(L.LightningModule):
         self.memory = pred.get("memory")
         return widen(pred)
 
-    def _start_evaluation(self) -> None:
+    def _start_evaluation(self, stage: str) -> None:
+        # The start noise is drawn from a seed fixed by (seed, stage, rank), not from wherever training left the
+        # generator, so `united.eval` on a checkpoint prints the numbers its training run printed.
+        torch.manual_seed(zlib.crc32(f"{self.seed}:{stage}:{self.global_rank}".encode()))
         self.memory = None
         self.submission = {}
         self.on_evaluation_start()
 
     def on_validation_epoch_start(self) -> None:
-        self._start_evaluation()
+        self._start_evaluation("val")
 
     def on_test_epoch_start(self) -> None:
-        self._start_evaluation()
+        self._start_evaluation("test")
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         self.update_metrics(self.val_metrics, batch, self._stream(batch), "val")
