@@ -32,7 +32,8 @@ decoder:
   map_heights: [-0.5, 0.0, 0.5]
   plan_heights: [0.0, 0.5]
   attn_dropout: 0.1
-# the first decoder block refines each query's clean anchor (anchor) or the noisy x_t as DiffusionDrive (sample)
+# the first decoder block refines each query's clean anchor (anchor) or the noisy x_t as DiffusionDrive (sample);
+# the paper is silent: anchor, chosen by ablation=refine_from (docs/experiments.md, "three seeds of the CPU default")
 refine_from: anchor
 # the ego status (velocity, acceleration) the planning queries read: full (NAVSIM's agents) | velocity | none
 ego_status: full
