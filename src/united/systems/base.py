@@ -16,6 +16,12 @@ from torch import nn
 from united.utils.checks import check_finite_losses
 
 
+def seed_evaluation(seed: int, stage: str, rank: int = 0) -> None:
+    """Seed the generator an evaluation pass draws its start noise from by (seed, stage, rank), not from wherever
+    training left it, so that `united.eval` on a checkpoint prints the numbers its training run printed."""
+    torch.manual_seed(zlib.crc32(f"{seed}:{stage}:{rank}".encode()))
+
+
 class DrivingSystem(L.LightningModule):
     # the metric whose keys are logged without a prefix (``val/pdms``); the others log as ``val/<name>/<key>``
     primary_metric = ""
@@ -81,9 +87,7 @@ class DrivingSystem(L.LightningModule):
         return widen(pred)
 
     def _start_evaluation(self, stage: str) -> None:
-        # The start noise is drawn from a seed fixed by (seed, stage, rank), not from wherever training left the
-        # generator, so `united.eval` on a checkpoint prints the numbers its training run printed.
-        torch.manual_seed(zlib.crc32(f"{self.seed}:{stage}:{self.global_rank}".encode()))
+        seed_evaluation(self.seed, stage, self.global_rank)
         self.memory = None
         self.submission = {}
         self.on_evaluation_start()
