@@ -15,7 +15,7 @@ from united.data.synthetic import SyntheticSource
 from united.metrics.pdm import PDMResult
 from united.metrics.pdm.evaluate import evaluate_planner
 from united.runtime import build_datamodule, build_system, build_trainer
-from united.systems.base import seed_evaluation
+from united.systems.base import seed_from
 from united.utils.records import to_float_dict
 
 # The numbers of the loop this function replaced (united.evaluation at commit 3788550) on the tiny world's
@@ -102,7 +102,7 @@ def test_model_agent_scores_and_plans_as_the_systems_validation_loop(make_cfg):
     loop = {k.removeprefix("val/"): v for k, v in to_float_dict(system.trainer.callback_metrics).items()}
     loop_plans = {token: np.asarray(plan) for token, plan in system.submission.items()}
 
-    seed_evaluation(system.seed, "val")  # the noise the validation loop drew
+    seed_from(system.seed, "val", 0)  # the noise the validation loop drew
     agent = Recorder(ModelPlanner(system, cfg))
     scores = evaluate_planner(agent, datamodule.val_set, version=cfg.model.pdm_version)
     assert agent.plans.keys() == loop_plans.keys() and len(loop_plans) == len(datamodule.val_set)

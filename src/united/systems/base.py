@@ -16,10 +16,10 @@ from torch import nn
 from united.utils.checks import check_finite_losses
 
 
-def seed_evaluation(seed: int, stage: str, rank: int = 0) -> None:
-    """Seed the generator an evaluation pass draws its start noise from by (seed, stage, rank), not from wherever
-    training left it, so that `united.eval` on a checkpoint prints the numbers its training run printed."""
-    torch.manual_seed(zlib.crc32(f"{seed}:{stage}:{rank}".encode()))
+def seed_from(*key) -> None:
+    """Seed torch's global generator from a key, ``(seed, step, rank)`` for a training step and ``(seed, stage,
+    rank)`` for an evaluation pass: what a step or a pass draws never depends on what ran before it."""
+    torch.manual_seed(zlib.crc32(":".join(map(str, key)).encode()))
 
 
 class DrivingSystem(L.LightningModule):
@@ -64,10 +64,8 @@ class DrivingSystem(L.LightningModule):
         return self.net.predict(batch, memory=memory)
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
-        # Noise levels, diffusion noise and dropout are drawn from a seed fixed by (seed, step, rank), so a run
-        # resumed from a checkpoint continues bit-identically on CPU.
-        key = f"{self.seed}:{self.global_step}:{self.global_rank}".encode()
-        torch.manual_seed(zlib.crc32(key))
+        # Noise levels, diffusion noise and dropout: a run resumed from a checkpoint continues bit-identically on CPU.
+        seed_from(self.seed, self.global_step, self.global_rank)
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         losses = self.net(batch)
@@ -87,7 +85,7 @@ class DrivingSystem(L.LightningModule):
         return widen(pred)
 
     def _start_evaluation(self, stage: str) -> None:
-        seed_evaluation(self.seed, stage, self.global_rank)
+        seed_from(self.seed, stage, self.global_rank)  # `united.eval` on a checkpoint reprints its training run
         self.memory = None
         self.submission = {}
         self.on_evaluation_start()
