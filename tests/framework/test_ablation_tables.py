@@ -16,7 +16,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 from tests.conftest import CONF, ROOT, tiny_overrides
-from united.utils.sweep_summary import ablation_table, collect_runs
+from united.utils.sweep_summary import ablation_table, collect_runs, main
 
 PRESETS = sorted(p.stem for p in (CONF / "ablation").glob("*.yaml"))
 INFERENCE_ONLY = {"table6", "table_s3", "table_s4"}  # evaluated on trained checkpoints with united.eval
@@ -51,11 +51,14 @@ def test_preset_composes_with_the_experiment_its_command_names(preset):
     GlobalHydra.instance().clear()
 
 
-def fake_sweep(tmp_path: Path, jobs: list[tuple[dict[str, str], dict[str, float] | None]]) -> Path:
+def fake_sweep(
+    tmp_path: Path, jobs: list[tuple[dict[str, str], dict[str, float] | None]], ablation: dict | None = None
+) -> Path:
     for i, (overrides, metrics) in enumerate(jobs):
         job = tmp_path / str(i)
         (job / ".hydra").mkdir(parents=True)
         (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"{k}={v}" for k, v in overrides.items()]))
+        (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"seed": 0, "ablation": ablation}))
         if metrics is not None:
             (job / "metrics.json").write_text(json.dumps(metrics))
     return tmp_path
@@ -96,6 +99,33 @@ def test_paper_rows_are_matched_by_value_as_hydra_records_the_override(tmp_path,
     )
     lines = [line for line in table.splitlines() if line.startswith(tuple(f"| {v} |" for v in recorded))]
     assert [line.rsplit("|", 2)[1].strip() for line in lines] == ["80.0", "81.0"]
+
+
+TABLE = {"name": "T", "split": "test", "key": "paradigm", "paper": {"unitd": {"pdms": 90.2}}}
+
+
+def test_sweeps_run_one_seed_each_are_tabulated_as_one(tmp_path):
+    """A table split into one ``-m`` command per seed (side by side, or one per machine) is averaged over all."""
+    pdms = [{"t4_id0": 0.80, "unitd": 0.70}, {"t4_id0": 0.90, "unitd": 0.74}]  # per seed
+    sweeps = [
+        fake_sweep(
+            tmp_path / f"s{s}", [({"paradigm": p, "seed": str(s)}, {"test/pdms": v}) for p, v in row.items()], TABLE
+        )
+        for s, row in enumerate(pdms)
+    ]
+    main([str(tmp_path / "all"), *map(str, sweeps)])
+    table = (tmp_path / "all" / "ablation.md").read_text()
+    assert "| t4_id0 | 2 | 85.00 ± 7.07 |  |" in table and "| unitd | 2 | 72.00 ± 2.83 | 90.2 |" in table
+    assert "| s1/0 |" in (tmp_path / "all" / "summary.md").read_text()  # each job named by its sweep
+
+
+def test_sweeps_of_different_ablations_are_refused(tmp_path):
+    a = fake_sweep(tmp_path / "a", [({"paradigm": "unitd", "seed": "0"}, {"test/pdms": 0.7})], TABLE)
+    b = fake_sweep(tmp_path / "b", [({"paradigm": "unitd", "seed": "1"}, {"test/pdms": 0.7})], {**TABLE, "name": "U"})
+    with pytest.raises(SystemExit, match="different ablation presets"):
+        main([str(tmp_path / "all"), str(a), str(b)])
+    with pytest.raises(SystemExit, match="is not a sweep dir"):
+        main([str(tmp_path / "all"), str(tmp_path / "missing")])
 
 
 def test_inference_sweep_on_a_checkpoint_writes_the_table(trained_run, tiny_world, tmp_path):

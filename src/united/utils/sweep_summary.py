@@ -3,10 +3,15 @@ and for an ablation sweep (``ablation=table4`` ...) ``ablation.md``: mean ± std
 (seeds, or the checkpoints an inference sweep evaluates) with the paper's number beside each mean.
 
 Each job writes ``metrics.json`` (final metrics) into its own output directory; this callback reads them
-after the sweep, so the ablation tables of the paper come out of one ``-m`` command."""
+after the sweep, so the ablation tables of the paper come out of one ``-m`` command. A sweep split into several
+``-m`` commands (one per seed, per machine or per cluster job) is tabulated as one with the command line:
+
+    python -m united.utils.sweep_summary OUT SWEEP_DIR [SWEEP_DIR ...]
+"""
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import logging
@@ -28,16 +33,22 @@ def _overrides(job_dir: Path) -> dict[str, str]:
     return dict(p.split("=", 1) for p in pairs if "=" in p)
 
 
-def collect_runs(sweep_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
-    """One row per job: the overrides that vary across the sweep, then its final metrics (a job without
-    metrics.json is reported as failed, never dropped); and the names of those overrides."""
-    jobs = sorted((p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+def _jobs(sweep_dir: Path) -> list[Path]:
+    return sorted((p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+
+
+def collect_runs(*sweep_dirs: Path) -> tuple[list[dict[str, Any]], list[str]]:
+    """One row per job of the sweep(s): the overrides that vary across all jobs, then its final metrics (a job
+    without metrics.json is reported as failed, never dropped); and the names of those overrides. Jobs of several
+    sweeps are named ``SWEEP/NUM``."""
+    jobs = [job for sweep_dir in sweep_dirs for job in _jobs(sweep_dir)]
     overrides = [_overrides(job) for job in jobs]
     keys = sorted({k for o in overrides for k in o})
     swept = [k for k in keys if len({o.get(k) for o in overrides}) > 1] or keys
     rows = []
     for job, over in zip(jobs, overrides):
-        row: dict[str, Any] = {"job": int(job.name), **{k: over.get(k) for k in swept}}
+        name = int(job.name) if len(sweep_dirs) == 1 else f"{job.parent.name}/{job.name}"
+        row: dict[str, Any] = {"job": name, **{k: over.get(k) for k in swept}}
         metrics_file = job / "metrics.json"
         if metrics_file.exists():
             row.update(json.loads(metrics_file.read_text()))
@@ -114,16 +125,49 @@ def ablation_table(rows: list[dict[str, Any]], swept: list[str], ablation: dict[
     return "\n".join(lines) + "\n"
 
 
+def summarise(out: Path, sweep_dirs: list[Path], ablation: dict[str, Any] | None) -> None:
+    """summary.md / summary.csv of the sweep(s) into ``out``, and ``ablation.md`` when the sweep is an ablation."""
+    rows, swept = collect_runs(*sweep_dirs)
+    csv_path, md_path = write_summary(out, rows)
+    log.info("Sweep summary: %s and %s", md_path, csv_path)
+    print(f"Sweep summary written to {md_path}")
+    if rows and ablation:
+        table = out / "ablation.md"
+        table.write_text(ablation_table(rows, swept, ablation))
+        print(f"Ablation table written to {table}")
+
+
 class SweepSummary(Callback):
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
-        if not sweep_dir.exists():
-            return
-        rows, swept = collect_runs(sweep_dir)
-        csv_path, md_path = write_summary(sweep_dir, rows)
-        log.info("Sweep summary: %s and %s", md_path, csv_path)
-        print(f"Sweep summary written to {md_path}")
-        if rows and config.get("ablation"):
-            table = sweep_dir / "ablation.md"
-            table.write_text(ablation_table(rows, swept, OmegaConf.to_container(config.ablation, resolve=True)))
-            print(f"Ablation table written to {table}")
+        if sweep_dir.exists():
+            ablation = config.get("ablation")
+            summarise(sweep_dir, [sweep_dir], ablation and OmegaConf.to_container(ablation, resolve=True))
+
+
+def _recorded_ablation(sweep_dirs: list[Path]) -> dict[str, Any] | None:
+    """The ``ablation`` block every job of the sweeps composed (its .hydra/config.yaml); one table needs one."""
+    blocks = []
+    for job in (job for d in sweep_dirs for job in _jobs(d)):
+        config = job / ".hydra" / "config.yaml"
+        if config.exists():
+            blocks.append((yaml.safe_load(config.read_text()) or {}).get("ablation"))
+    if any(b != blocks[0] for b in blocks):
+        raise SystemExit("sweep_summary: the sweeps ran different ablation presets (ablation: in .hydra/config.yaml)")
+    return blocks[0] if blocks else None
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="Tabulate one or more Hydra sweeps as one (summary + ablation.md).")
+    parser.add_argument("out", type=Path, help="directory for summary.md, summary.csv and ablation.md")
+    parser.add_argument("sweeps", type=Path, nargs="+", help="sweep dirs (hydra.sweep.dir) whose jobs are tabulated")
+    args = parser.parse_args(argv)
+    for sweep in args.sweeps:
+        if not sweep.is_dir() or not _jobs(sweep):
+            raise SystemExit(f"sweep_summary: {sweep} is not a sweep dir (no numbered job directories)")
+    args.out.mkdir(parents=True, exist_ok=True)
+    summarise(args.out, args.sweeps, _recorded_ablation(args.sweeps))
+
+
+if __name__ == "__main__":
+    main()
