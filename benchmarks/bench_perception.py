@@ -13,7 +13,9 @@ Diagnostic modes: ``--freeze-backbone`` (untrained image features computed once:
 ``--free-queries`` (no decoder: one free latent per clip and query feeds the last block's heads, so only the heads,
 the matching, the losses, the box / polyline encodings and the metrics are exercised).
 
-    .venv/bin/python benchmarks/bench_perception.py [--clips 8] [--steps 400] [--every 100] [--lr 1e-3]
+    .venv/bin/python benchmarks/bench_perception.py [--clips 8] [--steps 1200] [--every 200] [--lr 1e-3]
+    .venv/bin/python benchmarks/bench_perception.py model.net.unroll_prob=1.0   # the bar: det / map 0.942 / 0.991
+                                                                                # at step 1200 (docs/experiments.md)
     .venv/bin/python benchmarks/bench_perception.py --ckpt RUN/checkpoints/last.ckpt [--split val]
 """
 
@@ -210,8 +212,8 @@ def free_queries(net, batch: dict, args) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--clips", type=int, default=8)
-    p.add_argument("--steps", type=int, default=400)
-    p.add_argument("--every", type=int, default=100, help="evaluate every N steps")
+    p.add_argument("--steps", type=int, default=1200)
+    p.add_argument("--every", type=int, default=200, help="evaluate every N steps")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
