@@ -52,13 +52,17 @@ def test_preset_composes_with_the_experiment_its_command_names(preset):
 
 
 def fake_sweep(
-    tmp_path: Path, jobs: list[tuple[dict[str, str], dict[str, float] | None]], ablation: dict | None = None
+    tmp_path: Path,
+    jobs: list[tuple[dict[str, str], dict[str, float] | None]],
+    ablation: dict | None = None,
+    config: dict | None = None,
 ) -> Path:
     for i, (overrides, metrics) in enumerate(jobs):
         job = tmp_path / str(i)
         (job / ".hydra").mkdir(parents=True)
         (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"{k}={v}" for k, v in overrides.items()]))
-        (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"seed": 0, "ablation": ablation}))
+        recorded = {"seed": overrides.get("seed", 0), "ablation": ablation, **(config or {})}
+        (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump(recorded))
         if metrics is not None:
             (job / "metrics.json").write_text(json.dumps(metrics))
     return tmp_path
@@ -126,6 +130,54 @@ def test_sweeps_of_different_ablations_are_refused(tmp_path):
         main([str(tmp_path / "all"), str(a), str(b)])
     with pytest.raises(SystemExit, match="is not a sweep dir"):
         main([str(tmp_path / "all"), str(tmp_path / "missing")])
+
+
+def table_preset(name: str) -> dict:
+    return yaml.safe_load((CONF / "ablation" / f"{name}.yaml").read_text())["ablation"]
+
+
+def test_rows_two_tables_share_are_trained_once(tmp_path, capsys):
+    """Table 5 tabulated from a Table 4 sweep (its IDs 1 and 4 are Table 4's t4_id2 and unitd) and a sweep of the
+    rows only Table 5 has; Table 4's other rows are left out, and said to be."""
+    t4, t5 = table_preset("table4"), table_preset("table5")
+    jobs4 = [
+        ({"paradigm": p, "seed": str(s), "ablation": "table4"}, {"test/pdms": v + s / 100})
+        for s in (0, 1)
+        for p, v in {"t4_id0": 0.6, "t4_id2": 0.7, "unitd": 0.8}.items()
+    ]
+    jobs5 = [
+        ({"paradigm": "t5_id0", "seed": str(s), "ablation": "table5"}, {"test/pdms": 0.5 + s / 100}) for s in (0, 1)
+    ]
+    a = fake_sweep(tmp_path / "t4", jobs4, t4, {"paradigm": "{name: ...}"})
+    b = fake_sweep(tmp_path / "t5", jobs5, t5, {"paradigm": "{name: ...}"})
+    with pytest.raises(SystemExit, match="different ablation presets"):
+        main([str(tmp_path / "mixed"), str(a), str(b)])
+    main([str(tmp_path / "all"), str(a), str(b), "--ablation", "table5"])
+    table = (tmp_path / "all" / "ablation.md").read_text()
+    assert table.startswith(f"### {t5['name']}") and "t4_id0" not in table
+    assert "| t4_id2 | 2 | 70.50 ± 0.71 | 88.5 |" in table  # Table 5's paper row for ID 1
+    assert "| t5_id0 | 2 | 50.50 ± 0.71 | 88.2 |" in table and "| unitd | 2 | 80.50 ± 0.71 | 90.2 |" in table
+    assert "not rows of table5 (paradigm not in" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="no preset"):
+        main([str(tmp_path / "all"), str(a), "--ablation", "table9"])
+
+
+def test_replicas_of_a_row_must_be_one_model(tmp_path):
+    """Two seeds of one row trained with different settings are no mean ± std of one model: refused, naming the
+    setting; the seed and the ablation block may differ."""
+    a = fake_sweep(
+        tmp_path / "a", [({"paradigm": "unitd", "seed": "0"}, {"test/pdms": 0.7})], TABLE, {"model": {"lr": 1e-3}}
+    )
+    b = fake_sweep(
+        tmp_path / "b", [({"paradigm": "unitd", "seed": "1"}, {"test/pdms": 0.8})], TABLE, {"model": {"lr": 4e-4}}
+    )
+    with pytest.raises(SystemExit, match=r"jobs a/0 and b/0 are one row .* differ in model.lr"):
+        main([str(tmp_path / "all"), str(a), str(b)])
+    c = fake_sweep(
+        tmp_path / "c", [({"paradigm": "unitd", "seed": "2"}, {"test/pdms": 0.9})], TABLE, {"model": {"lr": 1e-3}}
+    )
+    main([str(tmp_path / "ok"), str(a), str(c)])
+    assert "| unitd | 2 | 80.00 ± 14.14 | 90.2 |" in (tmp_path / "ok" / "ablation.md").read_text()
 
 
 def test_inference_sweep_on_a_checkpoint_writes_the_table(trained_run, tiny_world, tmp_path):

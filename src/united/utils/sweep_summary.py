@@ -7,6 +7,10 @@ after the sweep, so the ablation tables of the paper come out of one ``-m`` comm
 ``-m`` commands (one per seed, per machine or per cluster job) is tabulated as one with the command line:
 
     python -m united.utils.sweep_summary OUT SWEEP_DIR [SWEEP_DIR ...]
+
+Rows two tables share (Table 4's ID 2 and UniTeD are Table 5's IDs 1 and 4) are trained once: ``--ablation table5``
+tabulates the jobs of any sweeps under that preset, taking the rows it names, provided each row's replicas are one
+model (the same config apart from the seed and the ablation block).
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ import yaml
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from united.utils.checkpoint import CONF_DIR
+
 log = logging.getLogger(__name__)
 
 
@@ -37,17 +43,23 @@ def _jobs(sweep_dir: Path) -> list[Path]:
     return sorted((p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
 
 
-def collect_runs(*sweep_dirs: Path) -> tuple[list[dict[str, Any]], list[str]]:
-    """One row per job of the sweep(s): the overrides that vary across all jobs, then its final metrics (a job
-    without metrics.json is reported as failed, never dropped); and the names of those overrides. Jobs of several
-    sweeps are named ``SWEEP/NUM``."""
-    jobs = [job for sweep_dir in sweep_dirs for job in _jobs(sweep_dir)]
-    overrides = [_overrides(job) for job in jobs]
+def _named_jobs(sweep_dirs: tuple[Path, ...] | list[Path]) -> list[tuple[int | str, Path]]:
+    """Each job of the sweep(s) with its name in the tables: its number, or ``SWEEP/NUM`` for several sweeps."""
+    several = len(sweep_dirs) > 1
+    return [(f"{d.name}/{job.name}" if several else int(job.name), job) for d in sweep_dirs for job in _jobs(d)]
+
+
+def collect_runs(*sweep_dirs: Path, keep: tuple[str, ...] = ()) -> tuple[list[dict[str, Any]], list[str]]:
+    """One row per job of the sweep(s): the overrides that vary across all jobs (and those in ``keep``, such as
+    the option naming an ablation's rows, even where one value ran), then its final metrics (a job without
+    metrics.json is reported as failed, never dropped); and the names of those overrides. Jobs of several sweeps
+    are named ``SWEEP/NUM``."""
+    named = _named_jobs(sweep_dirs)
+    overrides = [_overrides(job) for _, job in named]
     keys = sorted({k for o in overrides for k in o})
-    swept = [k for k in keys if len({o.get(k) for o in overrides}) > 1] or keys
+    swept = [k for k in keys if len({o.get(k) for o in overrides}) > 1 or k in keep] or keys
     rows = []
-    for job, over in zip(jobs, overrides):
-        name = int(job.name) if len(sweep_dirs) == 1 else f"{job.parent.name}/{job.name}"
+    for (name, job), over in zip(named, overrides):
         row: dict[str, Any] = {"job": name, **{k: over.get(k) for k in swept}}
         metrics_file = job / "metrics.json"
         if metrics_file.exists():
@@ -102,7 +114,7 @@ def ablation_table(rows: list[dict[str, Any]], swept: list[str], ablation: dict[
     mean ± std over its replicas (NAVSIM terms in percent, as the paper), then the paper's value for the row named
     by ``ablation.key``. Failed jobs are counted in the row, never dropped silently."""
     split, key, paper = ablation["split"], ablation["key"], ablation.get("paper") or {}
-    swept = [k for k in swept if k not in REPLICA_KEYS]
+    swept = [k for k in swept if k not in (*REPLICA_KEYS, "ablation")]  # the preset names the table, not a row
     settings: dict[tuple, list[dict[str, Any]]] = {}
     for row in rows:
         settings.setdefault(tuple(row.get(k) for k in swept), []).append(row)
@@ -125,9 +137,17 @@ def ablation_table(rows: list[dict[str, Any]], swept: list[str], ablation: dict[
     return "\n".join(lines) + "\n"
 
 
-def summarise(out: Path, sweep_dirs: list[Path], ablation: dict[str, Any] | None) -> None:
-    """summary.md / summary.csv of the sweep(s) into ``out``, and ``ablation.md`` when the sweep is an ablation."""
-    rows, swept = collect_runs(*sweep_dirs)
+def summarise(
+    out: Path,
+    sweep_dirs: list[Path],
+    ablation: dict[str, Any] | None,
+    rows: list[dict[str, Any]] | None = None,
+    swept: list[str] | None = None,
+) -> None:
+    """summary.md / summary.csv of the sweep(s) (or of the given rows of them) into ``out``, and ``ablation.md``
+    when the sweep is an ablation."""
+    if rows is None:
+        rows, swept = collect_runs(*sweep_dirs, keep=(ablation["key"],) if ablation else ())
     csv_path, md_path = write_summary(out, rows)
     log.info("Sweep summary: %s and %s", md_path, csv_path)
     print(f"Sweep summary written to {md_path}")
@@ -145,28 +165,85 @@ class SweepSummary(Callback):
             summarise(sweep_dir, [sweep_dir], ablation and OmegaConf.to_container(ablation, resolve=True))
 
 
+def _job_config(job_dir: Path) -> dict[str, Any]:
+    path = job_dir / ".hydra" / "config.yaml"
+    return (yaml.safe_load(path.read_text()) or {}) if path.exists() else {}
+
+
 def _recorded_ablation(sweep_dirs: list[Path]) -> dict[str, Any] | None:
     """The ``ablation`` block every job of the sweeps composed (its .hydra/config.yaml); one table needs one."""
-    blocks = []
-    for job in (job for d in sweep_dirs for job in _jobs(d)):
-        config = job / ".hydra" / "config.yaml"
-        if config.exists():
-            blocks.append((yaml.safe_load(config.read_text()) or {}).get("ablation"))
+    configs = [_job_config(job) for d in sweep_dirs for job in _jobs(d)]
+    blocks = [config.get("ablation") for config in configs if config]
     if any(b != blocks[0] for b in blocks):
-        raise SystemExit("sweep_summary: the sweeps ran different ablation presets (ablation: in .hydra/config.yaml)")
+        raise SystemExit(
+            "sweep_summary: the sweeps ran different ablation presets (ablation: in .hydra/config.yaml); "
+            "--ablation NAME tabulates them under one"
+        )
     return blocks[0] if blocks else None
+
+
+def preset(name: str) -> tuple[dict[str, Any], list[str]]:
+    """The ``ablation`` block of ``conf/ablation/<name>.yaml`` and the rows (values of its key) that it sweeps."""
+    path = CONF_DIR / "ablation" / f"{name}.yaml"
+    if not path.exists():
+        known = ", ".join(sorted(p.stem for p in path.parent.glob("*.yaml")))
+        raise SystemExit(f"sweep_summary: --ablation {name}: no preset {path} (known: {known})")
+    cfg = yaml.safe_load(path.read_text())
+    block = cfg["ablation"]
+    return block, str(cfg["hydra"]["sweeper"]["params"][block["key"]]).split(",")
+
+
+def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """The dotted keys at which two configs differ."""
+    if not (isinstance(a, dict) and isinstance(b, dict)):
+        return [] if a == b else [prefix.rstrip(".") or "<root>"]
+    return [d for k in sorted({*a, *b}, key=str) for d in _differences(a.get(k), b.get(k), f"{prefix}{k}.")]
+
+
+def check_one_model_per_row(jobs: dict[str, Path], rows: list[dict[str, Any]], swept: list[str]) -> None:
+    """Refuse a row whose replicas are not one model: their configs must agree apart from the replica keys and
+    the ablation block (a job trained under another table's preset counts; one trained otherwise does not)."""
+    ignored = {*REPLICA_KEYS, "ablation"}
+    first: dict[tuple, tuple[str, dict[str, Any]]] = {}
+    for row in rows:
+        setting = tuple(row.get(k) for k in swept if k not in ignored)
+        config = {k: v for k, v in _job_config(jobs[str(row["job"])]).items() if k not in ignored}
+        name, reference = first.setdefault(setting, (str(row["job"]), config))
+        differ = _differences(reference, config)
+        if differ:
+            raise SystemExit(
+                f"sweep_summary: jobs {name} and {row['job']} are one row of the table but differ in "
+                f"{', '.join(differ)} (.hydra/config.yaml): not replicas of one model"
+            )
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Tabulate one or more Hydra sweeps as one (summary + ablation.md).")
     parser.add_argument("out", type=Path, help="directory for summary.md, summary.csv and ablation.md")
     parser.add_argument("sweeps", type=Path, nargs="+", help="sweep dirs (hydra.sweep.dir) whose jobs are tabulated")
+    parser.add_argument(
+        "--ablation", metavar="NAME", help="tabulate under conf/ablation/NAME.yaml, taking the rows it names"
+    )
     args = parser.parse_args(argv)
     for sweep in args.sweeps:
         if not sweep.is_dir() or not _jobs(sweep):
             raise SystemExit(f"sweep_summary: {sweep} is not a sweep dir (no numbered job directories)")
     args.out.mkdir(parents=True, exist_ok=True)
-    summarise(args.out, args.sweeps, _recorded_ablation(args.sweeps))
+    jobs = {str(name): job for name, job in _named_jobs(args.sweeps)}
+    if args.ablation is None:
+        ablation, names = _recorded_ablation(args.sweeps), None
+    else:
+        ablation, names = preset(args.ablation)
+    rows, swept = collect_runs(*args.sweeps, keep=(ablation["key"],) if ablation else ())
+    if names is not None:
+        key, wanted = ablation["key"], {_parsed(n) for n in names}
+        taken = [r for r in rows if _parsed(r.get(key)) in wanted]
+        left = [str(r["job"]) for r in rows if r not in taken]
+        if left:
+            print(f"sweep_summary: not rows of {args.ablation} ({key} not in {','.join(names)}): {', '.join(left)}")
+        rows = taken
+    check_one_model_per_row(jobs, rows, swept)
+    summarise(args.out, args.sweeps, ablation, rows, swept)
 
 
 if __name__ == "__main__":
