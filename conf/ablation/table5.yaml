@@ -1,6 +1,8 @@
 # @package _global_
 # Table 5 (memory queue and TTM in the unified paradigm), >= 2 seeds per row (ID 1 is Table 4's ID 2, one model):
 #   python -m united.train -m +experiment=synthetic_study ablation=table5
+# or, where Table 4 ran, only the rows it lacks (paradigm=t5_id0,t5_id2,t5_id3 seed=0,1), tabulated with Table 4's:
+#   python -m united.utils.sweep_summary OUT TABLE4_SWEEP TABLE5_SWEEP --ablation table5
 ablation:
   split: test  # the best-by-val checkpoint's test metrics (train.test=true)
   name: "Table 5: memory queue and TTM"
