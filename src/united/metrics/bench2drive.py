@@ -103,7 +103,6 @@ ABILITIES: dict[str, tuple[str, ...]] = {
         "VehicleTurningRoutePedestrian",
     ),
 }
-GIVE_WAY_TYPES: tuple[str, ...] = ABILITIES["Give_Way"]
 JUNCTION_MARGIN = 8  # waypoints past the first junction waypoint ("+8 to ensure the ego pass the trigger volume")
 
 

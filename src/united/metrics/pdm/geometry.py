@@ -68,22 +68,6 @@ class OccupancyMap:
         return inside
 
 
-def polygons_from_coords(coords: np.ndarray) -> np.ndarray:
-    """(..., K, 2) rings -> (...) shapely polygons."""
-    return shapely.polygons(coords)
-
-
-def project_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(..., 2) points onto a (P, 2) polyline -> arc length ``s`` and signed lateral offset ``d`` (left +)."""
-    geom = shapely.LineString(line)
-    pts = shapely.points(points)
-    s = shapely.line_locate_point(geom, pts)
-    foot = shapely.get_coordinates(shapely.line_interpolate_point(geom, s)).reshape(points.shape)
-    heading = interpolate_polyline(line, s)[..., 2]
-    rel = points - foot
-    return s, np.cos(heading) * rel[..., 1] - np.sin(heading) * rel[..., 0]
-
-
 def interpolate_polyline(line: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Poses (..., 3) x, y, heading at arc lengths ``s`` along a (P, 2) polyline (clamped at the ends)."""
     seg = np.diff(line, axis=0)
