@@ -83,8 +83,8 @@ def test_replicas_are_averaged_with_their_spread_and_failures_counted(tmp_path):
         rows, swept, {"name": "T", "split": "test", "key": "paradigm", "paper": {"unitd": {"pdms": 90.2}}}
     )
     lines = [line for line in table.splitlines() if line.startswith("| t4_id0") or line.startswith("| unitd")]
-    assert lines[0] == "| t4_id0 | 2 | 85.00 ± 7.07 | 0.20 ± 0.14 |  |"
-    assert lines[1] == "| unitd | 1 (1 failed) | 70.00 ± 0.00 | 0.50 ± 0.00 | 90.2 |"
+    assert lines[0] == "| t4_id0 | 2 | 85.00 ± 7.07 | 0.200 ± 0.141 |  |"
+    assert lines[1] == "| unitd | 1 (1 failed) | 70.00 ± 0.00 | 0.500 ± 0.000 | 90.2 |"
     assert "seed" not in table.splitlines()[2]  # replicas are averaged, not columns
 
 

@@ -129,7 +129,8 @@ def ablation_table(rows: list[dict[str, Any]], swept: list[str], ablation: dict[
         ]
         for m in metrics:
             values = [float(r[f"{split}/{m}"]) * (100 if m in PERCENT else 1) for r in done if f"{split}/{m}" in r]
-            cells.append("{:.2f} ± {:.2f}".format(*mean_std(values)) if values else "")
+            digits = 2 if m in PERCENT else 3  # mAP near chance needs its third digit
+            cells.append("{:.{d}f} ± {:.{d}f}".format(*mean_std(values), d=digits) if values else "")
         value = _parsed(dict(zip(swept, setting)).get(key))
         reference = next((ref for name, ref in paper.items() if _parsed(name) == value), {})
         cells += [f"{reference[m]}" if m in reference else "" for m in metrics if m in PERCENT]
