@@ -14,9 +14,10 @@ import pytest
 import yaml
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
 
 from tests.conftest import CONF, ROOT, tiny_overrides
-from united.utils.sweep_summary import ablation_table, collect_runs, main
+from united.utils.sweep_summary import ablation_table, collect_runs, config_differences, main
 
 PRESETS = sorted(p.stem for p in (CONF / "ablation").glob("*.yaml"))
 INFERENCE_ONLY = {"table6", "table_s3", "table_s4"}  # evaluated on trained checkpoints with united.eval
@@ -148,8 +149,8 @@ def test_rows_two_tables_share_are_trained_once(tmp_path, capsys):
     jobs5 = [
         ({"paradigm": "t5_id0", "seed": str(s), "ablation": "table5"}, {"test/pdms": 0.5 + s / 100}) for s in (0, 1)
     ]
-    a = fake_sweep(tmp_path / "t4", jobs4, t4, {"paradigm": "{name: ...}"})
-    b = fake_sweep(tmp_path / "t5", jobs5, t5, {"paradigm": "{name: ...}"})
+    a = fake_sweep(tmp_path / "t4", jobs4, t4)
+    b = fake_sweep(tmp_path / "t5", jobs5, t5)
     with pytest.raises(SystemExit, match="different ablation presets"):
         main([str(tmp_path / "mixed"), str(a), str(b)])
     main([str(tmp_path / "all"), str(a), str(b), "--ablation", "table5"])
@@ -160,6 +161,20 @@ def test_rows_two_tables_share_are_trained_once(tmp_path, capsys):
     assert "not rows of table5 (paradigm not in" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="no preset"):
         main([str(tmp_path / "all"), str(a), "--ablation", "table9"])
+
+
+TABLES = ("table4", "table5")
+
+
+@pytest.mark.parametrize("row", ["t4_id2", "unitd"])
+def test_the_rows_tables_4_and_5_share_are_one_model(row):
+    """What makes the reuse above sound: each shared row composes to the same config under both presets."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
+        t4, t5 = (OmegaConf.to_container(compose("train", [f"ablation={t}", f"paradigm={row}"])) for t in TABLES)
+    GlobalHydra.instance().clear()
+    assert t4.pop("ablation")["name"] != t5.pop("ablation")["name"]
+    assert config_differences(t4, t5) == []
 
 
 def test_replicas_of_a_row_must_be_one_model(tmp_path):

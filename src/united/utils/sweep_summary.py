@@ -194,11 +194,11 @@ def preset(name: str) -> tuple[dict[str, Any], list[str]]:
     return block, str(cfg["hydra"]["sweeper"]["params"][block["key"]]).split(",")
 
 
-def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+def config_differences(a: Any, b: Any, prefix: str = "") -> list[str]:
     """The dotted keys at which two configs differ."""
     if not (isinstance(a, dict) and isinstance(b, dict)):
         return [] if a == b else [prefix.rstrip(".") or "<root>"]
-    return [d for k in sorted({*a, *b}, key=str) for d in _differences(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [d for k in sorted({*a, *b}, key=str) for d in config_differences(a.get(k), b.get(k), f"{prefix}{k}.")]
 
 
 def check_one_model_per_row(jobs: dict[str, Path], rows: list[dict[str, Any]], swept: list[str]) -> None:
@@ -210,7 +210,7 @@ def check_one_model_per_row(jobs: dict[str, Path], rows: list[dict[str, Any]], s
         setting = tuple(row.get(k) for k in swept if k not in ignored)
         config = {k: v for k, v in _job_config(jobs[str(row["job"])]).items() if k not in ignored}
         name, reference = first.setdefault(setting, (str(row["job"]), config))
-        differ = _differences(reference, config)
+        differ = config_differences(reference, config)
         if differ:
             raise SystemExit(
                 f"sweep_summary: jobs {name} and {row['job']} are one row of the table but differ in "
