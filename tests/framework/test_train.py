@@ -128,6 +128,14 @@ def test_trained_twice_the_weights_are_bit_identical(straight, make_cfg):
     assert _same(straight, _weights(cfg.paths.output_dir))
 
 
+def test_validating_every_epoch_leaves_the_training_unchanged(straight, make_cfg):
+    """Validation draws its start noise from its own seeded generator and leaves the training's draws alone, so
+    the curves of ``check_val_every_n_epoch=1`` cost time, never a different model."""
+    cfg = make_cfg("train", [*QUICK, "trainer.limit_val_batches=2", "trainer.check_val_every_n_epoch=1"])
+    train(cfg)
+    assert _same(straight, _weights(cfg.paths.output_dir))
+
+
 def test_last_ckpt_holds_the_final_step_when_the_metric_stops_improving(make_cfg):
     """With the monitored value best at epoch 0 (epoch, mode=min), Lightning's save_last stopped at step 2 of 6."""
     cfg = make_cfg("train", [*QUICK, "callbacks.model_checkpoint.monitor=epoch", "callbacks.model_checkpoint.mode=min"])
