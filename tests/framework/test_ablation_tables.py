@@ -158,6 +158,7 @@ def test_rows_two_tables_share_are_trained_once(tmp_path, capsys):
     assert table.startswith(f"### {t5['name']}") and "t4_id0" not in table
     assert "| t4_id2 | 2 | 70.50 ± 0.71 | 88.5 |" in table  # Table 5's paper row for ID 1
     assert "| t5_id0 | 2 | 50.50 ± 0.71 | 88.2 |" in table and "| unitd | 2 | 80.50 ± 0.71 | 90.2 |" in table
+    assert [line.split(" | ")[0] for line in table.splitlines()[4:]] == ["| t5_id0", "| t4_id2", "| unitd"]  # its order
     assert "not rows of table5 (paradigm not in" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="no preset"):
         main([str(tmp_path / "all"), str(a), "--ablation", "table9"])

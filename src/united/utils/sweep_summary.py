@@ -237,8 +237,8 @@ def main(argv: list[str] | None = None) -> None:
         ablation, names = preset(args.ablation)
     rows, swept = collect_runs(*args.sweeps, keep=(ablation["key"],) if ablation else ())
     if names is not None:
-        key, wanted = ablation["key"], {_parsed(n) for n in names}
-        taken = [r for r in rows if _parsed(r.get(key)) in wanted]
+        key, order = ablation["key"], {_parsed(n): i for i, n in enumerate(names)}
+        taken = sorted((r for r in rows if _parsed(r.get(key)) in order), key=lambda r: order[_parsed(r[key])])
         left = [str(r["job"]) for r in rows if r not in taken]
         if left:
             print(f"sweep_summary: not rows of {args.ablation} ({key} not in {','.join(names)}): {', '.join(left)}")
