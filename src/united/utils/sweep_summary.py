@@ -91,6 +91,8 @@ def write_summary(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[Path, Pa
 
 # Replicas of one ablation row: training seeds, or the checkpoints an inference-only sweep evaluates.
 REPLICA_KEYS = ("seed", "ckpt_path")
+# Overrides that never tell two rows apart: the replicas, and the preset that names the table
+NOT_A_ROW = (*REPLICA_KEYS, "ablation")
 # NAVSIM v1 terms (the paper reports percent) and the perception metrics of the jointly decoded tasks
 ABLATION_METRICS = ("pdms", "nc", "dac", "ttc", "ep", "comfort", "det/mAP", "map/mAP")
 PERCENT = {"pdms", "nc", "dac", "ttc", "ep", "comfort"}
@@ -114,7 +116,7 @@ def ablation_table(rows: list[dict[str, Any]], swept: list[str], ablation: dict[
     mean ± std over its replicas (NAVSIM terms in percent, as the paper), then the paper's value for the row named
     by ``ablation.key``. Failed jobs are counted in the row, never dropped silently."""
     split, key, paper = ablation["split"], ablation["key"], ablation.get("paper") or {}
-    swept = [k for k in swept if k not in (*REPLICA_KEYS, "ablation")]  # the preset names the table, not a row
+    swept = [k for k in swept if k not in NOT_A_ROW]
     settings: dict[tuple, list[dict[str, Any]]] = {}
     for row in rows:
         settings.setdefault(tuple(row.get(k) for k in swept), []).append(row)
@@ -204,11 +206,10 @@ def config_differences(a: Any, b: Any, prefix: str = "") -> list[str]:
 def check_one_model_per_row(jobs: dict[str, Path], rows: list[dict[str, Any]], swept: list[str]) -> None:
     """Refuse a row whose replicas are not one model: their configs must agree apart from the replica keys and
     the ablation block (a job trained under another table's preset counts; one trained otherwise does not)."""
-    ignored = {*REPLICA_KEYS, "ablation"}
     first: dict[tuple, tuple[str, dict[str, Any]]] = {}
     for row in rows:
-        setting = tuple(row.get(k) for k in swept if k not in ignored)
-        config = {k: v for k, v in _job_config(jobs[str(row["job"])]).items() if k not in ignored}
+        setting = tuple(row.get(k) for k in swept if k not in NOT_A_ROW)
+        config = {k: v for k, v in _job_config(jobs[str(row["job"])]).items() if k not in NOT_A_ROW}
         name, reference = first.setdefault(setting, (str(row["job"]), config))
         differ = config_differences(reference, config)
         if differ:
@@ -239,7 +240,8 @@ def main(argv: list[str] | None = None) -> None:
     if names is not None:
         key, order = ablation["key"], {_parsed(n): i for i, n in enumerate(names)}
         taken = sorted((r for r in rows if _parsed(r.get(key)) in order), key=lambda r: order[_parsed(r[key])])
-        left = [str(r["job"]) for r in rows if r not in taken]
+        kept = {r["job"] for r in taken}
+        left = [str(r["job"]) for r in rows if r["job"] not in kept]
         if left:
             print(f"sweep_summary: not rows of {args.ablation} ({key} not in {','.join(names)}): {', '.join(left)}")
         rows = taken
