@@ -121,18 +121,15 @@ def straight(tiny_world, tmp_path_factory) -> dict:
     return _weights(cfg.paths.output_dir)
 
 
-def test_trained_twice_the_weights_are_bit_identical(straight, make_cfg):
-    cfg = make_cfg("train", QUICK)
+def test_trained_twice_the_weights_are_bit_identical_with_or_without_validation(straight, make_cfg):
+    """Trained again, validated every epoch this time: validation draws its start noise from its own seeded
+    generator and leaves the training's draws alone, so the curves of ``check_val_every_n_epoch=1`` cost time,
+    never a different model (a change of either kind breaks the equality)."""
+    cfg = make_cfg("train", [*QUICK, "trainer.limit_val_batches=2", "trainer.check_val_every_n_epoch=1"])
     assert cfg.trainer.deterministic  # threaded index_put_ accumulation in CPU backward passes differs otherwise
     train(cfg)
-    assert _same(straight, _weights(cfg.paths.output_dir))
-
-
-def test_validating_every_epoch_leaves_the_training_unchanged(straight, make_cfg):
-    """Validation draws its start noise from its own seeded generator and leaves the training's draws alone, so
-    the curves of ``check_val_every_n_epoch=1`` cost time, never a different model."""
-    cfg = make_cfg("train", [*QUICK, "trainer.limit_val_batches=2", "trainer.check_val_every_n_epoch=1"])
-    train(cfg)
+    rows = csv.DictReader((Path(cfg.paths.output_dir) / "csv" / "version_0" / "metrics.csv").open())
+    assert sum(bool(r["val/pdms"]) for r in rows) == 3  # validated after each of the 3 epochs
     assert _same(straight, _weights(cfg.paths.output_dir))
 
 
@@ -181,12 +178,11 @@ def _resume(make_cfg, last: Path, extra: tuple[str, ...] = ()) -> dict:
 
 @pytest.mark.parametrize(
     "extra,saved_at",
-    [
-        ((), 2),  # the end of epoch 0
+    [  # without workers, the Ctrl-C test below resumes from an epoch end
         (("data.num_workers=2",), 2),  # the resumed epoch 1 used to be trained in the order of epoch 0
         (("data.num_workers=2", "callbacks.last_checkpoint.every_n_train_steps=3"), 3),  # after batch 0 of epoch 1
     ],
-    ids=["epoch end", "epoch end, 2 workers", "mid-epoch, 2 workers"],
+    ids=["epoch end, 2 workers", "mid-epoch, 2 workers"],
 )
 def test_killed_after_the_first_checkpoint_the_resumed_run_matches(
     straight, tiny_world, tmp_path, make_cfg, extra, saved_at

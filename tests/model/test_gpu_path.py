@@ -65,15 +65,17 @@ def test_compiled_step_and_predict_give_the_eager_outputs(rig):
         rig.compile(bm.configure_compile(cuda_graphs=False))
         compiled = flat(rig.step())
         assert relative_error(compiled, eager) < 1e-5
-        # predict runs the compiled decode_pass: new noisy anchors change the valid-sample count, compiled alike
+        graphs = bm.counters["stats"]["unique_graphs"]
+        # predict runs the compiled decode_pass on a new frame: new noisy anchors change the valid-sample count,
+        # and neither that nor the frame's memoised camera embeddings compile anything new
         model = rig.model
         generator = torch.Generator().manual_seed(1)
         predicted = model.predict(rig.current, copy.deepcopy(rig.memory), generator=generator)["plan"]["candidates"]
+        assert bm.counters["stats"]["unique_graphs"] == graphs
         del model.decode_pass  # back to the class's eager method
         generator = torch.Generator().manual_seed(1)
         reference = model.predict(rig.current, copy.deepcopy(rig.memory), generator=generator)["plan"]["candidates"]
     torch.testing.assert_close(predicted, reference, rtol=1e-4, atol=1e-4)
-    graphs = bm.counters["stats"]["unique_graphs"]
     assert graphs >= 1 and bm.compile_report().startswith(f"{graphs} graphs, ")
 
 

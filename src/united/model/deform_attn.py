@@ -221,7 +221,11 @@ class MultiViewFeatures:
 
     def camera_embedding(self, embed: nn.Module) -> torch.Tensor:
         """embed((B, V, 12) cameras), computed on the first call per module and reused for this frame; keyed by the
-        grad mode too, so that a pass under no_grad (UniTeD.unrolled) does not hand the trained pass a detached one."""
+        grad mode too, so that a pass under no_grad (UniTeD.unrolled) does not hand the trained pass a detached one.
+        A compiled pass recomputes it (a few fused ops): reading the memo there made torch.compile guard on its
+        contents and compile the decoder twice, for a frame's first pass and for the later ones."""
+        if torch.compiler.is_compiling():
+            return embed(self.projection.flatten(2).to(self.rows.dtype))
         key = (embed, torch.is_grad_enabled())
         if key not in self._camera_embeddings:
             self._camera_embeddings[key] = embed(self.projection.flatten(2).to(self.rows.dtype))
