@@ -39,6 +39,7 @@ denoising loop cannot be one CUDA graph; Inductor graphs the fixed-shape partiti
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import math
 import os
@@ -320,9 +321,7 @@ class Rig:
 
     def compile(self, mode: str = "default", backbone: bool = False, backend: str = "inductor") -> None:
         """torch.compile the decoder step (predict calls it through the instance attribute) and optionally the
-        backbone; the first calls compile. One eager step first memoises the frame's camera embeddings, so that the
-        compiled step reads them as inputs, as every step after the first of a predict call does."""
-        self.eager_step()
+        backbone; the first calls compile."""
         options = {"backend": backend} | ({"mode": mode} if backend == "inductor" else {})  # modes are Inductor's
         self.model.decode_pass = torch.compile(self.model.decode_pass, **options)
         if backbone:
@@ -430,6 +429,9 @@ def main(argv=None) -> None:
             for rig_name, rig in rigs.items():
                 rig.compile(mode, args.compile_backbone, args.compile_backend)
                 compiled[f"decoder step ({rig_name}), first call"] = elapsed_ms(rig.step, device)
+                # a new frame through the compiled step: it compiled the decoder again before commit d0e4d7a
+                predict = functools.partial(rig.model.predict, rig.current, rig.memory)
+                compiled[f"predict ({rig_name}), first call after the step"] = elapsed_ms(predict, device)
                 if args.compile_backbone:
                     img = rig.current["img"]
                     compiled[f"backbone ({rig_name}), first call"] = elapsed_ms(lambda: rig.model.extract(img), device)
