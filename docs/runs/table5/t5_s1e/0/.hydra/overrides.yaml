@@ -1,0 +1,5 @@
+- paradigm=t5_id0
+- seed=1
+- +experiment=synthetic_study
+- ablation=table5
+- baselines=[]
