@@ -1,0 +1,5 @@
+- paradigm=t4_id3
+- seed=1
+- +experiment=synthetic_study
+- ablation=table4
+- baselines=[]
