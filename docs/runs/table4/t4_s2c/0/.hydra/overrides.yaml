@@ -1,0 +1,5 @@
+- paradigm=t4_id2
+- seed=2
+- +experiment=synthetic_study
+- ablation=table4
+- baselines=[]

@@ -1,0 +1,5 @@
+- paradigm=unitd
+- seed=2
+- +experiment=synthetic_study
+- ablation=table4
+- baselines=[]
