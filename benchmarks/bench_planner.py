@@ -1,4 +1,4 @@
-"""Where a trained checkpoint loses PDMS on the synthetic val split: three planners from the same network.
+"""Where a trained checkpoint loses PDMS on a synthetic split (val by default): three planners from the same network.
 
   as evaluated     anchors noised to t_start, DDIM, ARS, best-scoring candidate
   clean start      the same, but denoising starts from the clean anchors (``predict(start="clean")``): how much the
@@ -11,7 +11,8 @@ a planner agent scored by ``evaluate_planner``, the path of ``united.eval``. The
 |second difference| of the waypoints (ego origin first) in metres: the logged trajectories are smooth (~0.1 m);
 jagged denoiser outputs cost comfort and drivable area.
 
-    .venv/bin/python benchmarks/bench_planner.py logs/train/runs/<run>/checkpoints/last.ckpt
+    .venv/bin/python benchmarks/bench_planner.py logs/train/runs/<run>/checkpoints/last.ckpt [--split test] \
+        [--planners evaluated,oracle]
 """
 
 from __future__ import annotations
@@ -109,24 +110,34 @@ def row(name: str, agent, dataset) -> str:
     return f"| {name} | " + " | ".join(f"{scores[k]:.3f}" for k in TERMS) + f" | {l2:.2f} | {rough:.2f} |"
 
 
+PLANNERS = {  # --planners key: (row name, agent factory of (system, cfg))
+    "evaluated": ("UniTeD, as evaluated", lambda system, cfg: ModelPlanner(system, cfg)),
+    "clean": ("UniTeD, clean start", lambda system, cfg: ModelPlanner(system, cfg, diffusion_start="clean")),
+    "oracle": ("UniTeD, oracle selection", lambda system, cfg: OracleSelection(system, cfg)),
+    "anchor": ("nearest clean anchor, no network", lambda system, cfg: NearestAnchor(system.net)),
+    "logged": ("logged (x, y), heading from the waypoints", lambda system, cfg: LoggedWaypoints()),
+    **{name: (name, lambda system, cfg, name=name: build_agent(name)) for name in ("constant_velocity", "expert")},
+}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("ckpt")
+    parser.add_argument("--split", choices=("val", "test"), default="val", help="the checkpoint's world's split")
+    parser.add_argument("--planners", default=",".join(PLANNERS), help=f"comma-separated rows of {list(PLANNERS)}")
     args = parser.parse_args()
+    keys = args.planners.split(",")
+    unknown = sorted(set(keys) - set(PLANNERS))
+    if unknown:
+        parser.error(f"--planners: unknown {unknown}; choose from {list(PLANNERS)}")
     system, cfg = united.load_checkpoint(args.ckpt)
-    dataset = build_datamodule(cfg, stage="validate").val_set
-    planners = {
-        "UniTeD, as evaluated": ModelPlanner(system, cfg),
-        "UniTeD, clean start": ModelPlanner(system, cfg, diffusion_start="clean"),
-        "UniTeD, oracle selection": OracleSelection(system, cfg),
-        "nearest clean anchor, no network": NearestAnchor(system.net),
-        "logged (x, y), heading from the waypoints": LoggedWaypoints(),
-        **{name: build_agent(name) for name in ("constant_velocity", "expert")},
-    }
-    print(f"{len(dataset)} val clips; NAVSIM v1 PDMS; L2 = mean over the 8 waypoints [m]; roughness [m]\n")
+    stage = "validate" if args.split == "val" else "test"
+    dataset = getattr(build_datamodule(cfg, stage=stage), f"{args.split}_set")
+    print(f"{len(dataset)} {args.split} clips; NAVSIM v1 PDMS; L2 = mean over the 8 waypoints [m]; roughness [m]\n")
     print("| planner | " + " | ".join(TERMS) + " | L2 | roughness |\n|" + "---|" * (len(TERMS) + 3))
-    for name, agent in planners.items():
-        print(row(name, agent, dataset), flush=True)
+    for key in keys:
+        name, make = PLANNERS[key]
+        print(row(name, make(system, cfg), dataset), flush=True)
 
 
 if __name__ == "__main__":

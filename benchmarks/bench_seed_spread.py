@@ -1,0 +1,128 @@
+"""What the seed spread of a seeded ablation table is made of: the training seed, or the few scenes it is scored on.
+
+Every training run of the tables (``docs/runs/table*/SWEEP/JOB``: ``metrics.json`` and ``.hydra/overrides.yaml``)
+was scored on two independent 12-scene splits (val, test). ``--heldout DIR`` adds the same checkpoints scored on a
+third, larger set of scenes (``DIR/SWEEP_JOB/metrics.json``, its ``test/pdms``; e.g. the 48 scenes of an
+independent world, docs/experiments.md has the command). Within a row (one ``paradigm=``), a run's score on a
+scene set S is
+
+    x_S = mu_S(row) + lambda_S q + e_S,   var(q) = 1 (the training seed),   e_S the scenes' noise, var ~ 1 / scenes_S
+
+(lambda_S: how far a set's scores move with the quality of a run; sets of other difficulty move by other amounts).
+The e_S of disjoint scene sets are independent, so the pooled within-row covariance of two sets is lambda_a lambda_b,
+and with three sets each set's seed variance lambda_a^2 = cov(a, b) cov(a, c) / cov(b, c) (a one-factor model);
+the rest of its variance is what its scenes add. The seeds a row needs to resolve a gap of ``--gap`` points at 2
+standard deviations follow (n >= 8 s^2 / gap^2) for each set as it is, and for the same set with infinitely many
+scenes (lambda_S^2 alone).
+
+    .venv/bin/python benchmarks/bench_seed_spread.py docs/runs --heldout docs/runs/heldout48
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+
+def overrides(job: Path) -> dict[str, str]:
+    lines = yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text()) or []
+    return dict(line.split("=", 1) for line in lines if "=" in line)
+
+
+def collect(
+    runs: Path, heldout: Path | None, metric: str = "pdms"
+) -> tuple[dict[str, list[dict[str, float]]], list[str]]:
+    """{paradigm: [{set: metric in percent}]} for every training job under ``runs/table*/``, and the set names."""
+    sets = ["val12", "test12"] + (["heldout"] if heldout else [])
+    rows: dict[str, list[dict[str, float]]] = defaultdict(list)
+    for metrics in sorted(runs.glob("table*/*/*/metrics.json")):
+        job = metrics.parent
+        m = json.loads(metrics.read_text())
+        scores = {"val12": 100 * m[f"val/{metric}"], "test12": 100 * m[f"test/{metric}"]}
+        if heldout:
+            held = heldout / f"{job.parent.name}_{job.name}" / "metrics.json"
+            if not held.is_file():
+                raise FileNotFoundError(f"{held}: no held-out score for the training job {job}")
+            scores["heldout"] = 100 * json.loads(held.read_text())[f"test/{metric}"]
+        rows[overrides(job)["paradigm"]].append(scores)
+    if not rows:
+        raise FileNotFoundError(f"{runs}: no training job records under table*/SWEEP/JOB/metrics.json")
+    return dict(rows), sets
+
+
+def pooled_cov(rows: dict[str, list[dict[str, float]]], a: str, b: str) -> tuple[float, int]:
+    """Within-row covariance of sets a and b pooled over the rows, and its degrees of freedom."""
+    total, dof = 0.0, 0
+    for runs in rows.values():
+        xa, xb = np.array([r[a] for r in runs]), np.array([r[b] for r in runs])
+        total += float(((xa - xa.mean()) * (xb - xb.mean())).sum())
+        dof += len(runs) - 1
+    return total / dof, dof
+
+
+def seed_variance(rows: dict[str, list[dict[str, float]]], sets: list[str]) -> dict[str, float]:
+    """{set: lambda_set^2}, the training seed's part of a run's within-row variance on each of three scene sets
+    (the one-factor model of the module docstring: cov(a, b) cov(a, c) / cov(b, c)); {} for fewer sets."""
+    if len(sets) != 3:
+        return {}
+    cov = {(a, b): pooled_cov(rows, a, b)[0] for a in sets for b in sets if a != b}
+    return {a: cov[a, b] * cov[a, c] / cov[b, c] for a in sets for b, c in [[s for s in sets if s != a]]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", type=Path, help="docs/runs: table*/SWEEP/JOB training records")
+    parser.add_argument("--heldout", type=Path, help="DIR/SWEEP_JOB/metrics.json: the same checkpoints on more scenes")
+    parser.add_argument("--heldout-scenes", type=int, default=48, help="scenes of the held-out set")
+    parser.add_argument("--metric", default="pdms", help="the metrics.json term (without split): pdms, comfort, ...")
+    parser.add_argument("--gap", type=float, default=2.0, help="gap between two rows to resolve, in points")
+    args = parser.parse_args()
+    rows, sets = collect(args.runs, args.heldout, args.metric)
+    scenes = {"val12": 12, "test12": 12, "heldout": args.heldout_scenes}
+    n_runs = sum(len(r) for r in rows.values())
+
+    print(f"{n_runs} runs in {len(rows)} rows; {args.metric} in percent, mean ± std over seeds per row\n")
+    print("| row | seeds | " + " | ".join(sets) + " |")
+    print("|---|---|" + "---|" * len(sets))
+    for name, runs in sorted(rows.items()):
+        cells = []
+        for s in sets:
+            x = np.array([r[s] for r in runs])
+            cells.append(f"{x.mean():.1f} ± {x.std(ddof=1):.1f}" if len(x) > 1 else f"{x[0]:.1f}")
+        print(f"| `{name}` | {len(runs)} | " + " | ".join(cells) + " |")
+
+    var = {s: pooled_cov(rows, s, s) for s in sets}
+    dof = var[sets[0]][1]
+    print(f"\npooled within-row std ({dof} df): " + ", ".join(f"{s} {math.sqrt(v):.2f}" for s, (v, _) in var.items()))
+    for a, b in itertools.combinations(sets, 2):
+        c = pooled_cov(rows, a, b)[0]
+        print(f"within-row covariance {a} x {b}: {c:.1f} (correlation {c / math.sqrt(var[a][0] * var[b][0]):+.2f})")
+    seed_var = seed_variance(rows, sets)
+    everything = np.array([[r[s] for s in sets] for runs in rows.values() for r in runs])
+    print("\nacross all runs (rows included), correlation of the sets:")
+    for (i, a), (j, b) in itertools.combinations(enumerate(sets), 2):
+        print(f"  {a} x {b}: {np.corrcoef(everything[:, i], everything[:, j])[0, 1]:+.2f}")
+
+    print(f"\nseeds per row to resolve a {args.gap:g}-point gap at 2 std (n >= 8 s^2 / gap^2):")
+    for s in sets:
+        v = var[s][0]
+        line = f"  {s} ({scenes[s]} scenes): std {math.sqrt(v):.2f}, n >= {8 * v / args.gap**2:.0f}"
+        if s in seed_var:
+            share = seed_var[s] / v
+            line += (
+                f"; the training seed {math.sqrt(max(seed_var[s], 0)):.2f} ({100 * share:.0f} % of the variance),"
+                f" the scenes {math.sqrt(max(v - seed_var[s], 0)):.2f}; with infinitely many scenes"
+                f" n >= {8 * max(seed_var[s], 0) / args.gap**2:.0f}"
+            )
+        print(line)
+
+
+if __name__ == "__main__":
+    main()

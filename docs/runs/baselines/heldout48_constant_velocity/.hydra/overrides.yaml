@@ -1,0 +1,6 @@
+- +experiment=synthetic_study
+- agent=constant_velocity
+- split=test
+- data.prepare.scenes=60
+- data.prepare.seed=1
+- data.splits.test=train

@@ -1,0 +1,3 @@
+- +experiment=synthetic_study
+- agent=constant_velocity
+- split=test

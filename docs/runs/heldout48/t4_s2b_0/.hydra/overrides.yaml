@@ -1,0 +1,9 @@
+- +experiment=synthetic_study
+- paradigm=t4_id1
+- seed=2
+- ablation=table4
+- ckpt_path=/work/runs/t4_s2b/0/checkpoints/epoch_002.ckpt
+- split=test
+- data.prepare.scenes=60
+- data.prepare.seed=1
+- data.splits.test=train

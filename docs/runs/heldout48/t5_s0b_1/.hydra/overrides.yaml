@@ -1,0 +1,9 @@
+- +experiment=synthetic_study
+- paradigm=t5_id2
+- seed=0
+- ablation=table5
+- ckpt_path=/work/runs/t5_s0b/1/checkpoints/epoch_002.ckpt
+- split=test
+- data.prepare.scenes=60
+- data.prepare.seed=1
+- data.splits.test=train

@@ -1,0 +1,9 @@
+- +experiment=synthetic_study
+- paradigm=t5_id3
+- seed=1
+- ablation=table5
+- ckpt_path=/work/runs/t5_s1c/0/checkpoints/epoch_002.ckpt
+- split=test
+- data.prepare.scenes=60
+- data.prepare.seed=1
+- data.splits.test=train

@@ -1,0 +1,57 @@
+"""benchmarks/bench_seed_spread.py: the one-factor split of a seeded table's spread into the training seed and the
+scenes, exact on records built so that the seed and each set's scene noise are orthogonal within every row."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_seed_spread.py"
+spec = importlib.util.spec_from_file_location("bench_seed_spread", BENCH)
+bs = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bs)
+
+# Helmert contrasts of 5 runs: orthogonal to each other and to the row mean, so sample covariances are exact
+Q = np.array([1.0, -1.0, 0.0, 0.0, 0.0])
+E = {"val12": [1.0, 1.0, -2.0, 0.0, 0.0], "test12": [1.0, 1.0, 1.0, -3.0, 0.0], "heldout": [1.0, 1.0, 1.0, 1.0, -4.0]}
+LAMBDA = {"val12": 3.0, "test12": 5.0, "heldout": 2.0}  # how far each set moves with the run's quality q
+NOISE = {"val12": 0.5, "test12": 0.25, "heldout": 1.0}
+
+
+def write_rows(root: Path, means: dict[str, float]) -> None:
+    """Two rows of 5 runs: x_S = mean + lambda_S q + noise_S e_S, as job records of docs/runs and a held-out dir."""
+    for r, (row, mean) in enumerate(means.items()):
+        for i in range(5):
+            x = {s: (mean + LAMBDA[s] * Q[i] + NOISE[s] * E[s][i]) / 100 for s in LAMBDA}
+            job = root / "table4" / f"t4_s{r}" / str(i)
+            (job / ".hydra").mkdir(parents=True)
+            (job / ".hydra" / "overrides.yaml").write_text(f"- paradigm={row}\n- seed={i}\n")
+            (job / "metrics.json").write_text(json.dumps({"val/pdms": x["val12"], "test/pdms": x["test12"]}))
+            held = root / "heldout" / f"t4_s{r}_{i}"
+            held.mkdir(parents=True)
+            (held / "metrics.json").write_text(json.dumps({"test/pdms": x["heldout"]}))
+
+
+def test_the_seed_variance_of_each_set_is_recovered_exactly(tmp_path):
+    write_rows(tmp_path, {"t4_id0": 80.0, "unitd": 70.0})  # row means differ: pooling is within rows
+    rows, sets = bs.collect(tmp_path, tmp_path / "heldout")
+    assert sets == ["val12", "test12", "heldout"] and sorted(rows) == ["t4_id0", "unitd"]
+    q2 = float(Q @ Q) / 4  # the sample variance of q over 5 runs
+    for s in sets:
+        var, dof = bs.pooled_cov(rows, s, s)
+        assert dof == 8
+        assert var == pytest.approx(LAMBDA[s] ** 2 * q2 + NOISE[s] ** 2 * float(np.dot(E[s], E[s])) / 4)
+    assert bs.seed_variance(rows, sets) == pytest.approx({s: LAMBDA[s] ** 2 * q2 for s in sets})
+
+
+def test_two_sets_identify_no_seed_variance_and_a_missing_heldout_score_is_named(tmp_path):
+    write_rows(tmp_path, {"t4_id0": 80.0})
+    rows, sets = bs.collect(tmp_path, None)
+    assert sets == ["val12", "test12"] and bs.seed_variance(rows, sets) == {}
+    (tmp_path / "heldout" / "t4_s0_3" / "metrics.json").unlink()
+    with pytest.raises(FileNotFoundError, match="t4_s0_3"):
+        bs.collect(tmp_path, tmp_path / "heldout")
