@@ -15,7 +15,12 @@ the rest of its variance is what its scenes add. The seeds a row needs to resolv
 standard deviations follow (n >= 8 s^2 / gap^2) for each set as it is, and for the same set with infinitely many
 scenes (lambda_S^2 alone).
 
-    .venv/bin/python benchmarks/bench_seed_spread.py docs/runs --heldout docs/runs/heldout48
+``--planner DIR`` adds, per run, the output of ``bench_planner.py CKPT --split test --planners evaluated,oracle``
+(``DIR/SWEEP_JOB.md``): the checkpoint as evaluated, with the candidate nearest the logged plan taken instead of the
+best-scored one (oracle selection), and the difference (what the score head's choice costs). Their spreads say
+whether runs differ in the candidates they propose or in the one they pick.
+
+    .venv/bin/python benchmarks/bench_seed_spread.py docs/runs --heldout docs/runs/heldout48 [--planner DIR]
 """
 
 from __future__ import annotations
@@ -36,10 +41,26 @@ def overrides(job: Path) -> dict[str, str]:
     return dict(line.split("=", 1) for line in lines if "=" in line)
 
 
+PLANNER_ROWS = {"evaluated": "UniTeD, as evaluated", "oracle": "UniTeD, oracle selection"}
+
+
+def planner_scores(path: Path, metric: str) -> dict[str, float]:
+    """{evaluated, oracle, selection loss}: ``metric`` in percent from a bench_planner.py output table."""
+    lines = [[c.strip() for c in line.strip().strip("|").split("|")] for line in path.read_text().splitlines()]
+    header = next((cells for cells in lines if cells[0] == "planner"), None)
+    table = {cells[0]: cells for cells in lines if header and len(cells) == len(header)}
+    missing = [name for name in PLANNER_ROWS.values() if name not in table]
+    if header is None or metric not in header or missing:
+        raise ValueError(f"{path}: no bench_planner.py table with a '{metric}' column and the rows {missing}")
+    out = {key: 100 * float(table[name][header.index(metric)]) for key, name in PLANNER_ROWS.items()}
+    return {**out, "selection loss": out["oracle"] - out["evaluated"]}
+
+
 def collect(
-    runs: Path, heldout: Path | None, metric: str = "pdms"
+    runs: Path, heldout: Path | None, metric: str = "pdms", planner: Path | None = None
 ) -> tuple[dict[str, list[dict[str, float]]], list[str]]:
-    """{paradigm: [{set: metric in percent}]} for every training job under ``runs/table*/``, and the set names."""
+    """{paradigm: [{column: metric in percent}]} for every training job under ``runs/table*/``, and the scene sets
+    among the columns (val12, test12 and, with ``heldout``, heldout); ``planner`` adds the bench_planner columns."""
     sets = ["val12", "test12"] + (["heldout"] if heldout else [])
     rows: dict[str, list[dict[str, float]]] = defaultdict(list)
     for metrics in sorted(runs.glob("table*/*/*/metrics.json")):
@@ -51,6 +72,8 @@ def collect(
             if not held.is_file():
                 raise FileNotFoundError(f"{held}: no held-out score for the training job {job}")
             scores["heldout"] = 100 * json.loads(held.read_text())[f"test/{metric}"]
+        if planner:
+            scores.update(planner_scores(planner / f"{job.parent.name}_{job.name}.md", metric))
         rows[overrides(job)["paradigm"]].append(scores)
     if not rows:
         raise FileNotFoundError(f"{runs}: no training job records under table*/SWEEP/JOB/metrics.json")
@@ -81,29 +104,35 @@ def main() -> None:
     parser.add_argument("runs", type=Path, help="docs/runs: table*/SWEEP/JOB training records")
     parser.add_argument("--heldout", type=Path, help="DIR/SWEEP_JOB/metrics.json: the same checkpoints on more scenes")
     parser.add_argument("--heldout-scenes", type=int, default=48, help="scenes of the held-out set")
+    parser.add_argument("--planner", type=Path, help="DIR/SWEEP_JOB.md: bench_planner.py --planners evaluated,oracle")
     parser.add_argument("--metric", default="pdms", help="the metrics.json term (without split): pdms, comfort, ...")
     parser.add_argument("--gap", type=float, default=2.0, help="gap between two rows to resolve, in points")
     args = parser.parse_args()
-    rows, sets = collect(args.runs, args.heldout, args.metric)
+    rows, sets = collect(args.runs, args.heldout, args.metric, args.planner)
+    columns = list(next(iter(rows.values()))[0])
     scenes = {"val12": 12, "test12": 12, "heldout": args.heldout_scenes}
     n_runs = sum(len(r) for r in rows.values())
 
     print(f"{n_runs} runs in {len(rows)} rows; {args.metric} in percent, mean ± std over seeds per row\n")
-    print("| row | seeds | " + " | ".join(sets) + " |")
-    print("|---|---|" + "---|" * len(sets))
+    print("| row | seeds | " + " | ".join(columns) + " |")
+    print("|---|---|" + "---|" * len(columns))
     for name, runs in sorted(rows.items()):
         cells = []
-        for s in sets:
+        for s in columns:
             x = np.array([r[s] for r in runs])
             cells.append(f"{x.mean():.1f} ± {x.std(ddof=1):.1f}" if len(x) > 1 else f"{x[0]:.1f}")
         print(f"| `{name}` | {len(runs)} | " + " | ".join(cells) + " |")
 
-    var = {s: pooled_cov(rows, s, s) for s in sets}
+    var = {s: pooled_cov(rows, s, s) for s in columns}
     dof = var[sets[0]][1]
     print(f"\npooled within-row std ({dof} df): " + ", ".join(f"{s} {math.sqrt(v):.2f}" for s, (v, _) in var.items()))
     for a, b in itertools.combinations(sets, 2):
         c = pooled_cov(rows, a, b)[0]
         print(f"within-row covariance {a} x {b}: {c:.1f} (correlation {c / math.sqrt(var[a][0] * var[b][0]):+.2f})")
+    if args.planner:  # do runs differ in the candidates they propose, or in the one they pick?
+        for a, b in (("evaluated", "oracle"), ("evaluated", "selection loss")):
+            c = pooled_cov(rows, a, b)[0]
+            print(f"within-row correlation {a} x {b}: {c / math.sqrt(var[a][0] * var[b][0]):+.2f}")
     seed_var = seed_variance(rows, sets)
     everything = np.array([[r[s] for s in sets] for runs in rows.values() for r in runs])
     print("\nacross all runs (rows included), correlation of the sets:")

@@ -55,3 +55,18 @@ def test_two_sets_identify_no_seed_variance_and_a_missing_heldout_score_is_named
     (tmp_path / "heldout" / "t4_s0_3" / "metrics.json").unlink()
     with pytest.raises(FileNotFoundError, match="t4_s0_3"):
         bs.collect(tmp_path, tmp_path / "heldout")
+
+
+def test_bench_planner_tables_give_the_selection_loss(tmp_path):
+    table = tmp_path / "t4_s0a_0.md"
+    table.write_text(
+        "132 test clips; NAVSIM v1 PDMS\n\n| planner | pdms | nc | L2 |\n|---|---|---|---|\n"
+        "| UniTeD, as evaluated | 0.750 | 0.985 | 2.02 |\n| UniTeD, oracle selection | 0.944 | 1.000 | 0.91 |\n"
+    )
+    assert bs.planner_scores(table, "pdms") == pytest.approx(
+        {"evaluated": 75.0, "oracle": 94.4, "selection loss": 19.4}
+    )
+    assert bs.planner_scores(table, "nc")["selection loss"] == pytest.approx(1.5)
+    table.write_text(table.read_text().replace("oracle selection", "clean start"))
+    with pytest.raises(ValueError, match="t4_s0a_0.md.*oracle selection"):
+        bs.planner_scores(table, "pdms")
