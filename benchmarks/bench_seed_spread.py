@@ -33,13 +33,8 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-
-def overrides(job: Path) -> dict[str, str]:
-    lines = yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text()) or []
-    return dict(line.split("=", 1) for line in lines if "=" in line)
-
+from united.utils.sweep_summary import job_overrides
 
 PLANNER_ROWS = {"evaluated": "UniTeD, as evaluated", "oracle": "UniTeD, oracle selection"}
 
@@ -74,7 +69,7 @@ def collect(
             scores["heldout"] = 100 * json.loads(held.read_text())[f"test/{metric}"]
         if planner:
             scores.update(planner_scores(planner / f"{job.parent.name}_{job.name}.md", metric))
-        rows[overrides(job)["paradigm"]].append(scores)
+        rows[job_overrides(job)["paradigm"]].append(scores)
     if not rows:
         raise FileNotFoundError(f"{runs}: no training job records under table*/SWEEP/JOB/metrics.json")
     return dict(rows), sets

@@ -32,7 +32,7 @@ from united.utils.checkpoint import CONF_DIR
 log = logging.getLogger(__name__)
 
 
-def _overrides(job_dir: Path) -> dict[str, str]:
+def job_overrides(job_dir: Path) -> dict[str, str]:
     path = job_dir / ".hydra" / "overrides.yaml"
     lines = path.read_text().splitlines() if path.exists() else []
     pairs = [line.lstrip("- ").strip().strip("'\"") for line in lines if line.strip().startswith("-")]
@@ -55,7 +55,7 @@ def collect_runs(*sweep_dirs: Path, keep: tuple[str, ...] = ()) -> tuple[list[di
     metrics.json is reported as failed, never dropped); and the names of those overrides. Jobs of several sweeps
     are named ``SWEEP/NUM``."""
     named = _named_jobs(sweep_dirs)
-    overrides = [_overrides(job) for _, job in named]
+    overrides = [job_overrides(job) for _, job in named]
     keys = sorted({k for o in overrides for k in o})
     swept = [k for k in keys if len({o.get(k) for o in overrides}) > 1 or k in keep] or keys
     rows = []
