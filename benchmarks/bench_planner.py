@@ -1,10 +1,11 @@
-"""Where a trained checkpoint loses PDMS on a synthetic split (val by default): three planners from the same network.
+"""Where a trained checkpoint loses PDMS on a synthetic split (val by default): four planners from the same network.
 
   as evaluated     anchors noised to t_start, DDIM, ARS, best-scoring candidate
   clean start      the same, but denoising starts from the clean anchors (``predict(start="clean")``): how much the
                    start noise costs
   oracle selection the candidates as evaluated, but the one nearest the logged trajectory is taken: how much
                    the score head's choice costs
+  cameras blanked  as evaluated, every camera image replaced by its mean colour: what the plan owes to the images
 and, for reference, the nearest clean anchor itself (no network), the logged (x, y) with the heading derived from
 the waypoints as the model's is (what that rule costs a perfect planner), and the baseline planners. Every row is
 a planner agent scored by ``evaluate_planner``, the path of ``united.eval``. The roughness column is the mean
@@ -18,6 +19,7 @@ jagged denoiser outputs cost comfort and drivable area.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 import torch
@@ -67,6 +69,15 @@ class OracleSelection(ModelPlanner):
         return Plan(nearest(self.outputs["candidates"][0].cpu(), frame))
 
 
+class BlankCameras(ModelPlanner):
+    """The model as evaluated, every view replaced by a uniform image of its mean colour (no scene content)."""
+
+    def plan(self, frame: Frame) -> Plan:
+        images = frame.cameras.images
+        blank = np.broadcast_to(images.mean(axis=(1, 2), keepdims=True), images.shape).astype(images.dtype)
+        return super().plan(dataclasses.replace(frame, cameras=dataclasses.replace(frame.cameras, images=blank)))
+
+
 class NearestAnchor:
     """The clean planning anchor nearest the logged plan (no network)."""
 
@@ -114,6 +125,7 @@ PLANNERS = {  # --planners key: (row name, agent factory of (system, cfg))
     "evaluated": ("UniTeD, as evaluated", lambda system, cfg: ModelPlanner(system, cfg)),
     "clean": ("UniTeD, clean start", lambda system, cfg: ModelPlanner(system, cfg, diffusion_start="clean")),
     "oracle": ("UniTeD, oracle selection", lambda system, cfg: OracleSelection(system, cfg)),
+    "blank": ("UniTeD, cameras blanked", lambda system, cfg: BlankCameras(system, cfg)),
     "anchor": ("nearest clean anchor, no network", lambda system, cfg: NearestAnchor(system.net)),
     "logged": ("logged (x, y), heading from the waypoints", lambda system, cfg: LoggedWaypoints()),
     **{name: (name, lambda system, cfg, name=name: build_agent(name)) for name in ("constant_velocity", "expert")},
