@@ -20,7 +20,10 @@ scenes (lambda_S^2 alone).
 best-scored one (oracle selection), and the difference (what the score head's choice costs). Their spreads say
 whether runs differ in the candidates they propose or in the one they pick.
 
-    .venv/bin/python benchmarks/bench_seed_spread.py docs/runs --heldout docs/runs/heldout48 [--planner DIR]
+``--group ROWS`` pools the runs of some rows (e.g. the regression planners) against the others.
+
+    .venv/bin/python benchmarks/bench_seed_spread.py docs/runs --heldout docs/runs/heldout48 [--planner DIR] \
+        [--group t4_id0,t4_id2,t5_id0] [--metric comfort]
 """
 
 from __future__ import annotations
@@ -94,6 +97,15 @@ def seed_variance(rows: dict[str, list[dict[str, float]]], sets: list[str]) -> d
     return {a: cov[a, b] * cov[a, c] / cov[b, c] for a in sets for b, c in [[s for s in sets if s != a]]}
 
 
+def group_gap(rows: dict[str, list[dict[str, float]]], column: str, group: set[str]) -> tuple[float, float, float]:
+    """Mean of ``column`` over the runs of the rows in ``group``, over the runs of the other rows, and the standard
+    error of their difference from the pooled within-row variance: s sqrt(1/n_group + 1/n_others)."""
+    inside = [r[column] for name, runs in rows.items() if name in group for r in runs]
+    outside = [r[column] for name, runs in rows.items() if name not in group for r in runs]
+    s = math.sqrt(pooled_cov(rows, column, column)[0])
+    return float(np.mean(inside)), float(np.mean(outside)), s * math.sqrt(1 / len(inside) + 1 / len(outside))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", type=Path, help="docs/runs: table*/SWEEP/JOB training records")
@@ -101,6 +113,7 @@ def main() -> None:
     parser.add_argument("--heldout-scenes", type=int, default=48, help="scenes of the held-out set")
     parser.add_argument("--planner", type=Path, help="DIR/SWEEP_JOB.md: bench_planner.py --planners evaluated,oracle")
     parser.add_argument("--metric", default="pdms", help="the metrics.json term (without split): pdms, comfort, ...")
+    parser.add_argument("--group", help="comma-separated rows (e.g. the regression planners) pooled against the rest")
     parser.add_argument("--gap", type=float, default=2.0, help="gap between two rows to resolve, in points")
     args = parser.parse_args()
     rows, sets = collect(args.runs, args.heldout, args.metric, args.planner)
@@ -117,6 +130,16 @@ def main() -> None:
             x = np.array([r[s] for r in runs])
             cells.append(f"{x.mean():.1f} ± {x.std(ddof=1):.1f}" if len(x) > 1 else f"{x[0]:.1f}")
         print(f"| `{name}` | {len(runs)} | " + " | ".join(cells) + " |")
+    every = {s: [r[s] for runs in rows.values() for r in runs] for s in columns}
+    print(f"| all runs | {n_runs} | " + " | ".join(f"{np.mean(every[s]):.1f}" for s in columns) + " |")
+    if args.group:
+        group = set(args.group.split(","))
+        if not group <= set(rows) or group == set(rows):
+            parser.error(f"--group: {sorted(group)} must be some, not all, of the rows {sorted(rows)}")
+        print(f"\npooled: {sorted(group)} against the other rows (difference / its standard error)")
+        for s in columns:
+            inside, outside, se = group_gap(rows, s, group)
+            print(f"  {s}: {inside:.1f} vs {outside:.1f} ({(inside - outside) / se:+.1f} SE)")
 
     var = {s: pooled_cov(rows, s, s) for s in columns}
     dof = var[sets[0]][1]

@@ -70,3 +70,11 @@ def test_bench_planner_tables_give_the_selection_loss(tmp_path):
     table.write_text(table.read_text().replace("oracle selection", "clean start"))
     with pytest.raises(ValueError, match="t4_s0a_0.md.*oracle selection"):
         bs.planner_scores(table, "pdms")
+
+
+def test_a_group_of_rows_is_pooled_against_the_rest_with_the_pooled_standard_error(tmp_path):
+    write_rows(tmp_path, {"t4_id0": 80.0, "unitd": 70.0})
+    rows, _ = bs.collect(tmp_path, tmp_path / "heldout")
+    inside, outside, se = bs.group_gap(rows, "test12", {"t4_id0"})
+    var = LAMBDA["test12"] ** 2 * float(Q @ Q) / 4 + NOISE["test12"] ** 2 * float(np.dot(E["test12"], E["test12"])) / 4
+    assert (inside, outside, se) == pytest.approx((80.0, 70.0, np.sqrt(var) * np.sqrt(1 / 5 + 1 / 5)))
