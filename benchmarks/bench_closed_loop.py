@@ -5,7 +5,10 @@ diagnosis of what it is fed (``DriveSettings``): ego status zeroed / without acc
 or the memory reset at every frame.
 
     .venv/bin/python benchmarks/bench_closed_loop.py [CKPT] [--routes 12] [--length 200] [--split val] [--workers 2]
-        [--ablations zero,no_acceleration,expert,reset_memory]
+        [--ablations zero,no_acceleration,expert,reset_memory] [--baselines expert,constant_velocity,stationary]
+
+The baselines do not depend on the checkpoint: ``--baselines ""`` drives the checkpoint alone when its columns were
+printed by an earlier run on the same routes.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ SHOWN = (
     "infractions/vehicle_blocked",
     "infractions/route_timeout",
 )
+BASELINES = ("expert", "constant_velocity", "stationary")
 ABLATIONS = {**{mode: {"ego_status": mode} for mode in EGO_STATUS[1:]}, "reset_memory": {"reset_memory": True}}
 
 
@@ -42,16 +46,21 @@ def main() -> None:
     p.add_argument("--split", default="val")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--ablations", default="", help=f"comma-separated, of {list(ABLATIONS)} (with CKPT)")
+    p.add_argument("--baselines", default=",".join(BASELINES), help=f"comma-separated, of {list(BASELINES)}")
     args = p.parse_args()
+    baselines = [b for b in args.baselines.split(",") if b]
+    if set(baselines) - set(BASELINES) or not (baselines or args.ckpt):
+        p.error(f"--baselines {baselines}: choose of {list(BASELINES)} (or none, with a checkpoint)")
     ablations = [a for a in args.ablations.split(",") if a]
     unknown = sorted(set(ablations) - set(ABLATIONS))
     if unknown or (ablations and not args.ckpt):
         p.error(f"--ablations {unknown or ablations}: choose of {list(ABLATIONS)}, with a checkpoint")
     specs = synthetic_routes(120, 0, args.split, args.routes, args.length)
-    planners = [("expert", None, {}), ("constant_velocity", None, {}), ("stationary", None, {})]
-    planners += [("UniTeD", args.ckpt, {})] + [(f"UniTeD {a}", args.ckpt, ABLATIONS[a]) for a in ablations]
+    planners = [(name, None, {}) for name in baselines]
+    if args.ckpt:
+        planners += [("UniTeD", args.ckpt, {})] + [(f"UniTeD {a}", args.ckpt, ABLATIONS[a]) for a in ablations]
     columns = {}
-    for name, ckpt, fed in planners if args.ckpt else planners[:3]:
+    for name, ckpt, fed in planners:
         rig, size = "nuscenes6", (64, 128)
         if ckpt:
             from united.drive import camera_settings
