@@ -20,10 +20,14 @@ scenes (lambda_S^2 alone).
 best-scored one (oracle selection), and the difference (what the score head's choice costs). Their spreads say
 whether runs differ in the candidates they propose or in the one they pick.
 
-``--group ROWS`` pools the runs of some rows (e.g. the regression planners) against the others.
+``--group ROWS`` pools the runs of some rows (e.g. the regression planners) against the others; the standard error
+of the difference is printed from the variance pooled over all rows and from each side's own within-row variance.
+``--folders`` reads other record folders than the tables' (e.g. ``table4,plan_cls``, the planning-score weight
+probe): a run whose overrides add to its paradigm's (``model.net.loss_weights=...``) is a row of its own, named by
+the paradigm and those overrides; ``--rows`` keeps only the named rows.
 
     .venv/bin/python benchmarks/bench_seed_spread.py docs/runs --heldout docs/runs/heldout48 [--planner DIR] \
-        [--group t4_id0,t4_id2,t5_id0] [--metric comfort]
+        [--group t4_id0,t4_id2,t5_id0] [--metric comfort] [--folders table4,plan_cls --rows ROWS]
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ import numpy as np
 
 from united.utils.sweep_summary import job_overrides
 
+# overrides every run of the tables sets, and so do not name a row
+SHARED_OVERRIDES = {"paradigm", "seed", "+experiment", "ablation", "baselines"}
 PLANNER_ROWS = {"evaluated": "UniTeD, as evaluated", "oracle": "UniTeD, oracle selection"}
 
 
@@ -54,14 +60,26 @@ def planner_scores(path: Path, metric: str) -> dict[str, float]:
     return {**out, "selection loss": out["oracle"] - out["evaluated"]}
 
 
+def row_name(overrides: dict[str, str]) -> str:
+    """The paradigm, followed by the overrides of the run that the tables' runs do not all set."""
+    extra = [f"{k}={v}" for k, v in sorted(overrides.items()) if k not in SHARED_OVERRIDES]
+    return " ".join([overrides["paradigm"], *extra])
+
+
 def collect(
-    runs: Path, heldout: Path | None, metric: str = "pdms", planner: Path | None = None
+    runs: Path,
+    heldout: Path | None,
+    metric: str = "pdms",
+    planner: Path | None = None,
+    folders: str = "table*",
 ) -> tuple[dict[str, list[dict[str, float]]], list[str]]:
-    """{paradigm: [{column: metric in percent}]} for every training job under ``runs/table*/``, and the scene sets
-    among the columns (val12, test12 and, with ``heldout``, heldout); ``planner`` adds the bench_planner columns."""
+    """{row: [{column: metric in percent}]} for every training job under ``runs/FOLDER/SWEEP/JOB`` (``folders``:
+    comma-separated globs; a row is a paradigm and its extra overrides, ``row_name``), and the scene sets among the
+    columns (val12, test12 and, with ``heldout``, heldout); ``planner`` adds the bench_planner columns."""
     sets = ["val12", "test12"] + (["heldout"] if heldout else [])
     rows: dict[str, list[dict[str, float]]] = defaultdict(list)
-    for metrics in sorted(runs.glob("table*/*/*/metrics.json")):
+    records = sorted({m for folder in folders.split(",") for m in runs.glob(f"{folder}/*/*/metrics.json")})
+    for metrics in records:
         job = metrics.parent
         m = json.loads(metrics.read_text())
         scores = {"val12": 100 * m[f"val/{metric}"], "test12": 100 * m[f"test/{metric}"]}
@@ -72,20 +90,21 @@ def collect(
             scores["heldout"] = 100 * json.loads(held.read_text())[f"test/{metric}"]
         if planner:
             scores.update(planner_scores(planner / f"{job.parent.name}_{job.name}.md", metric))
-        rows[job_overrides(job)["paradigm"]].append(scores)
+        rows[row_name(job_overrides(job))].append(scores)
     if not rows:
-        raise FileNotFoundError(f"{runs}: no training job records under table*/SWEEP/JOB/metrics.json")
+        raise FileNotFoundError(f"{runs}: no training job records under {folders}/SWEEP/JOB/metrics.json")
     return dict(rows), sets
 
 
 def pooled_cov(rows: dict[str, list[dict[str, float]]], a: str, b: str) -> tuple[float, int]:
-    """Within-row covariance of sets a and b pooled over the rows, and its degrees of freedom."""
+    """Within-row covariance of sets a and b pooled over the rows (nan without a row of two runs), and its degrees
+    of freedom."""
     total, dof = 0.0, 0
     for runs in rows.values():
         xa, xb = np.array([r[a] for r in runs]), np.array([r[b] for r in runs])
         total += float(((xa - xa.mean()) * (xb - xb.mean())).sum())
         dof += len(runs) - 1
-    return total / dof, dof
+    return total / dof if dof else math.nan, dof
 
 
 def seed_variance(rows: dict[str, list[dict[str, float]]], sets: list[str]) -> dict[str, float]:
@@ -97,13 +116,18 @@ def seed_variance(rows: dict[str, list[dict[str, float]]], sets: list[str]) -> d
     return {a: cov[a, b] * cov[a, c] / cov[b, c] for a in sets for b, c in [[s for s in sets if s != a]]}
 
 
-def group_gap(rows: dict[str, list[dict[str, float]]], column: str, group: set[str]) -> tuple[float, float, float]:
-    """Mean of ``column`` over the runs of the rows in ``group``, over the runs of the other rows, and the standard
-    error of their difference from the pooled within-row variance: s sqrt(1/n_group + 1/n_others)."""
-    inside = [r[column] for name, runs in rows.items() if name in group for r in runs]
-    outside = [r[column] for name, runs in rows.items() if name not in group for r in runs]
+def group_gap(
+    rows: dict[str, list[dict[str, float]]], column: str, group: set[str]
+) -> tuple[float, float, float, float]:
+    """Mean of ``column`` over the runs of the rows in ``group``, over the runs of the other rows, and two standard
+    errors of their difference: from the within-row variance pooled over all rows, s sqrt(1/n_group + 1/n_others),
+    and from each side's own pooled within-row variance, sqrt(s_group^2/n_group + s_others^2/n_others) (Welch's)."""
+    sides = [{k: v for k, v in rows.items() if (k in group) == inside} for inside in (True, False)]
+    n = [sum(len(runs) for runs in side.values()) for side in sides]
+    means = [float(np.mean([r[column] for runs in side.values() for r in runs])) for side in sides]
     s = math.sqrt(pooled_cov(rows, column, column)[0])
-    return float(np.mean(inside)), float(np.mean(outside)), s * math.sqrt(1 / len(inside) + 1 / len(outside))
+    welch = math.sqrt(sum(pooled_cov(side, column, column)[0] / k for side, k in zip(sides, n)))
+    return means[0], means[1], s * math.sqrt(1 / n[0] + 1 / n[1]), welch
 
 
 def main() -> None:
@@ -115,8 +139,15 @@ def main() -> None:
     parser.add_argument("--metric", default="pdms", help="the metrics.json term (without split): pdms, comfort, ...")
     parser.add_argument("--group", help="comma-separated rows (e.g. the regression planners) pooled against the rest")
     parser.add_argument("--gap", type=float, default=2.0, help="gap between two rows to resolve, in points")
+    parser.add_argument("--folders", default="table*", help="comma-separated globs of record folders under RUNS")
+    parser.add_argument("--rows", help="comma-separated rows to keep (the names the table prints)")
     args = parser.parse_args()
-    rows, sets = collect(args.runs, args.heldout, args.metric, args.planner)
+    rows, sets = collect(args.runs, args.heldout, args.metric, args.planner, args.folders)
+    if args.rows:
+        keep = args.rows.split(",")
+        if not set(keep) <= set(rows):
+            parser.error(f"--rows: {sorted(set(keep) - set(rows))} are not among the rows {sorted(rows)}")
+        rows = {k: v for k, v in rows.items() if k in keep}
     columns = list(next(iter(rows.values()))[0])
     scenes = {"val12": 12, "test12": 12, "heldout": args.heldout_scenes}
     n_runs = sum(len(r) for r in rows.values())
@@ -136,10 +167,12 @@ def main() -> None:
         group = set(args.group.split(","))
         if not group <= set(rows) or group == set(rows):
             parser.error(f"--group: {sorted(group)} must be some, not all, of the rows {sorted(rows)}")
-        print(f"\npooled: {sorted(group)} against the other rows (difference / its standard error)")
+        print(f"\npooled: {sorted(group)} against the other rows (difference / its standard error: all rows' variance,")
+        print("each side's own)")
         for s in columns:
-            inside, outside, se = group_gap(rows, s, group)
-            print(f"  {s}: {inside:.1f} vs {outside:.1f} ({(inside - outside) / se:+.1f} SE)")
+            inside, outside, se, welch = group_gap(rows, s, group)
+            gap = inside - outside
+            print(f"  {s}: {inside:.1f} vs {outside:.1f} ({gap / se:+.1f} SE, {gap / welch:+.1f} SE own)")
 
     var = {s: pooled_cov(rows, s, s) for s in columns}
     dof = var[sets[0]][1]

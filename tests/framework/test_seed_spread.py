@@ -75,6 +75,31 @@ def test_bench_planner_tables_give_the_selection_loss(tmp_path):
 def test_a_group_of_rows_is_pooled_against_the_rest_with_the_pooled_standard_error(tmp_path):
     write_rows(tmp_path, {"t4_id0": 80.0, "unitd": 70.0})
     rows, _ = bs.collect(tmp_path, tmp_path / "heldout")
-    inside, outside, se = bs.group_gap(rows, "test12", {"t4_id0"})
+    inside, outside, se, welch = bs.group_gap(rows, "test12", {"t4_id0"})
     var = LAMBDA["test12"] ** 2 * float(Q @ Q) / 4 + NOISE["test12"] ** 2 * float(np.dot(E["test12"], E["test12"])) / 4
-    assert (inside, outside, se) == pytest.approx((80.0, 70.0, np.sqrt(var) * np.sqrt(1 / 5 + 1 / 5)))
+    assert (inside, outside, se, welch) == pytest.approx((80.0, 70.0, *[np.sqrt(var) * np.sqrt(1 / 5 + 1 / 5)] * 2))
+
+
+def test_a_run_with_overrides_of_its_own_is_a_row_of_its_own_and_each_side_keeps_its_variance(tmp_path):
+    write_rows(tmp_path, {"unitd": 70.0})
+    for i, x in enumerate([0.80, 0.84]):  # the probe: 2 runs of the same paradigm, one more override
+        job = tmp_path / "plan_cls" / f"pcls2_s{i}" / "0"
+        (job / ".hydra").mkdir(parents=True)
+        (job / ".hydra" / "overrides.yaml").write_text(
+            f"- paradigm=unitd\n- seed={i}\n- ablation=table4\n- 'model.net.loss_weights={{plan/cls:2.0}}'\n"
+        )
+        (job / "metrics.json").write_text(json.dumps({"val/pdms": x, "test/pdms": x}))
+    probe = "unitd model.net.loss_weights={plan/cls:2.0}"
+    rows, _ = bs.collect(tmp_path, None)
+    assert sorted(rows) == ["unitd"]  # the tables' folders alone by default
+    rows, _ = bs.collect(tmp_path, None, folders="table4,plan_cls")
+    assert sorted(rows) == ["unitd", probe] and len(rows[probe]) == 2 and len(rows["unitd"]) == 5
+    inside, outside, se, welch = bs.group_gap(rows, "test12", {probe})
+    var_probe = 8.0  # (80, 84) in percent: the sample variance of two runs 4 points apart
+    var_unitd = (
+        LAMBDA["test12"] ** 2 * float(Q @ Q) / 4 + NOISE["test12"] ** 2 * float(np.dot(E["test12"], E["test12"])) / 4
+    )
+    pooled = (var_probe * 1 + var_unitd * 4) / 5
+    assert (inside, outside) == pytest.approx((82.0, 70.0))
+    assert se == pytest.approx(np.sqrt(pooled * (1 / 2 + 1 / 5)))
+    assert welch == pytest.approx(np.sqrt(var_probe / 2 + var_unitd / 5))

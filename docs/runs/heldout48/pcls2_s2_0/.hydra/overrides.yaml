@@ -1,0 +1,10 @@
+- +experiment=synthetic_study
+- ablation=table4
+- paradigm=unitd
+- seed=2
+- model.net.loss_weights={plan/cls:2.0}
+- ckpt_path=/work/runs/pcls2p0_s2/0/checkpoints/epoch_002.ckpt
+- split=test
+- data.prepare.scenes=60
+- data.prepare.seed=1
+- data.splits.test=train
