@@ -100,6 +100,22 @@ def test_identical_paper_rows_are_one_model(tmp_path):
     assert setup("t4_id2") == setup("t5_id1")
 
 
+# the appendix "Training Objective" (SparseDrive's weights): det cls 2.0 / box 0.25, map cls 1.0 / points 10.0,
+# motion 0.2 / 0.2, planning score 0.5 / waypoints 1.0
+PAPER_LOSS_WEIGHTS = {
+    "det/cls": 2.0,
+    "det/box": 0.25,
+    "det/cns": 1.0,
+    "det/yns": 1.0,
+    "map/cls": 1.0,
+    "map/pts": 10.0,
+    "motion/cls": 0.2,
+    "motion/reg": 0.2,
+    "plan/cls": 0.5,
+    "plan/reg": 1.0,
+}
+
+
 @pytest.mark.parametrize("name", sorted(EXPERIMENTS))
 def test_experiments_hold_the_paper_settings(name, tmp_path):
     system, preset, cameras, n_hist = EXPERIMENTS[name]
@@ -110,6 +126,13 @@ def test_experiments_hold_the_paper_settings(name, tmp_path):
     assert cfg.backbone.name == "resnet34" and cfg.model.optimizer.lr == pytest.approx(4e-4)
     assert (cfg.diffusion.train_trunc, cfg.diffusion.infer_start, cfg.diffusion.inference_steps) == (50, 8, 2)
     assert (cfg.ars.detection, cfg.ars.map, cfg.ars.motion, cfg.ars.planning) == (0.30, 0.45, 0.30, 0.30)
+    assert dict(cfg.model.net.loss_weights) == PAPER_LOSS_WEIGHTS
+
+
+def test_the_cpu_preset_departs_from_the_paper_loss_weights_only_in_the_planning_score(tmp_path):
+    """The synthetic default trains plan/cls at 2.0 (docs/experiments.md, "plan/cls 2.0 at three seeds")."""
+    weights = dict(compose_cfg("train", [], tmp_path).model.net.loss_weights)
+    assert weights == {**PAPER_LOSS_WEIGHTS, "plan/cls": 2.0}
 
 
 def test_unknown_experiment_lists_the_choices(tmp_path):

@@ -1,5 +1,5 @@
 # The CPU-sized UniTeD network of the synthetic default and the tests: the paper's network (paper.yaml) with
-# these sizes and one training delta.
+# these sizes and two training deltas.
 defaults:
   - paper
   - _self_
@@ -16,3 +16,7 @@ decoder:
 # train half the samples on the t = 0 pass as inference feeds it (docs/experiments.md, "unrolled training"); the
 # paper's preset keeps its objective (0)
 unroll_prob: 0.5
+# the planning score's focal loss at 2.0 instead of the paper's 0.5: at 396 steps the score head picks the stop or a
+# far candidate otherwise (docs/experiments.md, "plan/cls 2.0 at three seeds"); the paper's preset keeps 0.5
+loss_weights:
+  plan/cls: 2.0
