@@ -1,0 +1,10 @@
+- +experiment=synthetic_study
+- ablation=table4
+- paradigm=unitd
+- seed=0
+- model.net.loss_weights={plan/cls:1.0}
+- ckpt_path=/work/runs/pcls1p0_s0/0/checkpoints/epoch_002.ckpt
+- split=test
+- data.prepare.scenes=60
+- data.prepare.seed=1
+- data.splits.test=train
