@@ -1,0 +1,11 @@
+- +experiment=synthetic_study
+- ablation=table4
+- paradigm=unitd
+- seed=0
+- model.net.loss_weights={plan/cls:2.0}
+- trainer.max_epochs=12
+- ckpt_path=/work/runs/long12/0/checkpoints/last.ckpt
+- split=test
+- data.prepare.scenes=60
+- data.prepare.seed=1
+- data.splits.test=train
