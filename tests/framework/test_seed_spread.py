@@ -22,6 +22,11 @@ LAMBDA = {"val12": 3.0, "test12": 5.0, "heldout": 2.0}  # how far each set moves
 NOISE = {"val12": 0.5, "test12": 0.25, "heldout": 1.0}
 
 
+def within_row_variance(s: str) -> float:
+    """The sample variance over a row's 5 runs of x_S: the seed's part plus the scenes' (orthogonal by design)."""
+    return LAMBDA[s] ** 2 * float(Q @ Q) / 4 + NOISE[s] ** 2 * float(np.dot(E[s], E[s])) / 4
+
+
 def write_rows(root: Path, means: dict[str, float]) -> None:
     """Two rows of 5 runs: x_S = mean + lambda_S q + noise_S e_S, as job records of docs/runs and a held-out dir."""
     for r, (row, mean) in enumerate(means.items()):
@@ -44,7 +49,7 @@ def test_the_seed_variance_of_each_set_is_recovered_exactly(tmp_path):
     for s in sets:
         var, dof = bs.pooled_cov(rows, s, s)
         assert dof == 8
-        assert var == pytest.approx(LAMBDA[s] ** 2 * q2 + NOISE[s] ** 2 * float(np.dot(E[s], E[s])) / 4)
+        assert var == pytest.approx(within_row_variance(s))
     assert bs.seed_variance(rows, sets) == pytest.approx({s: LAMBDA[s] ** 2 * q2 for s in sets})
 
 
@@ -76,7 +81,7 @@ def test_a_group_of_rows_is_pooled_against_the_rest_with_the_pooled_standard_err
     write_rows(tmp_path, {"t4_id0": 80.0, "unitd": 70.0})
     rows, _ = bs.collect(tmp_path, tmp_path / "heldout")
     inside, outside, se, welch = bs.group_gap(rows, "test12", {"t4_id0"})
-    var = LAMBDA["test12"] ** 2 * float(Q @ Q) / 4 + NOISE["test12"] ** 2 * float(np.dot(E["test12"], E["test12"])) / 4
+    var = within_row_variance("test12")
     assert (inside, outside, se, welch) == pytest.approx((80.0, 70.0, *[np.sqrt(var) * np.sqrt(1 / 5 + 1 / 5)] * 2))
 
 
@@ -96,9 +101,7 @@ def test_a_run_with_overrides_of_its_own_is_a_row_of_its_own_and_each_side_keeps
     assert sorted(rows) == ["unitd", probe] and len(rows[probe]) == 2 and len(rows["unitd"]) == 5
     inside, outside, se, welch = bs.group_gap(rows, "test12", {probe})
     var_probe = 8.0  # (80, 84) in percent: the sample variance of two runs 4 points apart
-    var_unitd = (
-        LAMBDA["test12"] ** 2 * float(Q @ Q) / 4 + NOISE["test12"] ** 2 * float(np.dot(E["test12"], E["test12"])) / 4
-    )
+    var_unitd = within_row_variance("test12")
     pooled = (var_probe * 1 + var_unitd * 4) / 5
     assert (inside, outside) == pytest.approx((82.0, 70.0))
     assert se == pytest.approx(np.sqrt(pooled * (1 / 2 + 1 / 5)))
