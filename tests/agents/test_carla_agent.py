@@ -19,6 +19,7 @@ from tests.agents.tiny_model import build_planner
 from tests.fixtures import b2d_fixture as fx
 from united.agents.model import ModelPlanner
 from united.closedloop.controller import PlanFollower, VehicleControl
+from united.closedloop.route_planner import RoutePlanner
 from united.data.bench2drive import CAMERAS, camera_to_ego
 from united.data.schema import Command
 
@@ -89,15 +90,6 @@ def test_gnss_fix_back_to_carla_metres(ref):
         np.testing.assert_allclose(carla_agent.gps_to_location(lat, lon, lat_ref, lon_ref), p, atol=1e-6)
 
 
-def test_route_command_is_the_next_point_after_those_passed():
-    route = carla_agent.RouteCommands(np.array([[0.0, 0], [10, 0], [20, 0], [30, 0]]), [4, 4, 1, 3])
-    assert route.step(np.array([0.0, 0])) == 4  # nothing within 4 m: the next point's option
-    assert route.step(np.array([9.0, 0])) == 1  # point 1 passed
-    assert route.step(np.array([25.0, 0])) == 1  # 5 m from both: nothing passed
-    assert route.step(np.array([29.0, 0])) == 3
-    assert route.step(np.array([45.0, 0])) == 3 and route.first == 2  # the last two points stay
-
-
 @dataclass
 class Drive:
     """A recorded drive: the vehicle origin moves along a CARLA heading at constant speed (20 Hz ticks)."""
@@ -114,7 +106,9 @@ class Drive:
         return np.asarray(self.origin) + self.speed * t * self.forward()
 
     def route(self):
-        points = [self.position(t) for t in (0.0, 0.75, 1.5, 3.0)]  # 3, 6, 12 m ahead
+        # 3, 6, 12 m ahead, 2 m to one side: the route's target then lies 34 degrees off the straight plan at first
+        side = 2.0 * np.array([-self.forward()[1], self.forward()[0]])
+        points = [self.position(t) + side for t in (0.0, 0.75, 1.5, 3.0)]
         options = [4, 4, 1, 4]  # RoadOption LANEFOLLOW, ..., LEFT at 6 m
         gps = [
             ({"lat": lat, "lon": lon, "z": 0.0}, o)
@@ -178,19 +172,27 @@ def test_drive_plans_every_half_second_and_follows_the_plan(agent):
         rgb = f.cameras.images.reshape(6, -1, 3).mean(1)
         np.testing.assert_allclose(rgb, [[200, 100, 10 * c] for c in range(6)], atol=10)  # RGB order
     assert [f.ego.command for f in frames] == [Command.STRAIGHT, Command.LEFT, Command.STRAIGHT]
-    # the controls are the controller's on the latest plan at each tick's pose
-    follower = PlanFollower()
+    # the controls are the controller's on the latest plan at each tick's pose, steering at the route's next point
+    # seen from the GNSS fix where the official controller does
+    follower, plan_only = PlanFollower(), PlanFollower()
+    gps, world = drive.route()
+    route = RoutePlanner(np.array([[w.location.x, w.location.y] for w, _ in world]), [o for _, o in gps])
+    overridden = 0
     for k, t in enumerate(ticks):
         x, y = drive.position(t)
         pose = np.array([x, -y, -math.radians(drive.yaw_deg)])
         if k % 10 == 0:
             follower.set_plan(plans[k // 10], pose)
-        expected = follower.control(pose, drive.speed)
+            plan_only.set_plan(plans[k // 10], pose)
+        target, _ = route.step(drive.position(t) + fx.GNSS_X * drive.forward())
+        expected = follower.control(pose, drive.speed, np.array([target[0], -target[1]]))
+        overridden += expected.steer != pytest.approx(plan_only.control(pose, drive.speed).steer, abs=1e-9)
         assert type(controls[k]) is VehicleControl
         assert (controls[k].throttle, controls[k].steer, controls[k].brake) == pytest.approx(
             (expected.throttle, expected.steer, expected.brake), abs=1e-6
         )
         assert 0 <= controls[k].throttle <= 0.75 and -1 <= controls[k].steer <= 1 and controls[k].brake in (0, 1)
+    assert overridden  # the target steered at some tick: the test tells a plan-only controller apart
 
 
 def test_bad_sensors_and_checkpoints_are_named(agent, monkeypatch):

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import torch
 
 from tests.agents.tiny_model import HW, build_planner
 from united.agents.model import ModelPlanner, frame_batch
@@ -59,6 +60,9 @@ def test_streaming_plans_carry_the_memory(flavour):
             assert plan.desired_speed() == pytest.approx(plan.speed.mean())
     planner.reset()
     assert planner.memory is None and planner.start
+    torch.randn(1000)  # the global generator moves on; a reset stream draws its own noise again
+    for plan, again in zip(plans, (planner.plan(frame) for frame in frames(3))):
+        np.testing.assert_array_equal(plan.trajectory, again.trajectory)
 
 
 def test_model_drives_a_route_to_its_end():

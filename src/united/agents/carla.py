@@ -13,8 +13,8 @@ over the route; at every tick ``united.drive``'s controller (Bench2DriveZoo's PI
 Pose: the leaderboard's SENSORS track gives no ground-truth pose. As the Zoo's agents do, the GNSS fix is turned
 into CARLA's metric frame (the map's geo reference solved from the first route point, whose position and fix the
 leaderboard gives) and the compass gives the heading; unlike them, the fix is moved 1.4 m forward from the GNSS
-mount to the vehicle origin, the pose the model was trained with. The route command is the Zoo's
-``RoutePlanner(4.0, 50.0)`` (team_code/planner.py) on the leaderboard's GNSS route.
+mount to the vehicle origin, the pose the model was trained with. The route command and the controller's steering
+target are the Zoo's ``RoutePlanner(4.0, 50.0)`` (team_code/planner.py) on the leaderboard's GNSS route.
 
 Without CARLA / the leaderboard installed the module still imports: the base class and ``carla.VehicleControl``
 are then stand-ins (``AutonomousAgent`` below and ``united.closedloop.controller.VehicleControl``)."""
@@ -31,6 +31,7 @@ from scipy.optimize import brentq
 
 from united.agents.model import ModelPlanner, sensor_frame
 from united.closedloop.controller import PlanFollower, VehicleControl
+from united.closedloop.route_planner import RoutePlanner
 from united.data.bench2drive import CAMERAS, ROAD_OPTION, camera_to_ego, carla_yaw
 from united.data.geometry import pose_matrix
 from united.data.schema import FRAME_DT, Cameras, EgoState
@@ -70,7 +71,6 @@ CAMERA_RIG = {
 GNSS_X = -1.4  # m: the GNSS / IMU mount behind the vehicle origin
 JPEG_QUALITY = 20  # the collector saves its camera images at this quality (Env_Manager.save)
 EARTH_RADIUS_EQUA = 6378137.0  # m, CARLA's geo conversion
-ROUTE_MIN_DISTANCE, ROUTE_MAX_DISTANCE = 4.0, 50.0  # team_code/planner.py RoutePlanner as the Zoo's agents build it
 
 
 def sensor_specs() -> list[dict]:
@@ -163,38 +163,6 @@ def geo_reference(location_xy, lat: float, lon: float) -> tuple[float, float]:
     return lat_ref, lon_ref
 
 
-class RouteCommands:
-    """team_code/planner.py ``RoutePlanner.run_step``: route points passed within ``min_distance`` (looking up to
-    ``max_distance`` along the route) are dropped, the next one's RoadOption is the command."""
-
-    def __init__(
-        self,
-        points: np.ndarray,
-        options: list[int],
-        min_distance: float = ROUTE_MIN_DISTANCE,
-        max_distance: float = ROUTE_MAX_DISTANCE,
-    ) -> None:
-        if not len(points):
-            raise ValueError("the leaderboard's route (set_global_plan) is empty")
-        self.points, self.options = np.asarray(points, np.float64), list(options)
-        self.min_distance, self.max_distance, self.first = min_distance, max_distance, 0
-
-    def step(self, position: np.ndarray) -> int:
-        route = self.points[self.first :]
-        if len(route) == 1:
-            return self.options[self.first]
-        to_pop, farthest, travelled = 0, -np.inf, 0.0
-        for i in range(1, len(route)):
-            if travelled > self.max_distance:
-                break
-            travelled += float(np.linalg.norm(route[i] - route[i - 1]))
-            distance = float(np.linalg.norm(route[i] - position))
-            if farthest < distance <= self.min_distance:
-                farthest, to_pop = distance, i
-        self.first += min(to_pop, len(route) - 2)  # two points always stay
-        return self.options[self.first + 1]
-
-
 def vehicle_control(control: VehicleControl):
     """``carla.VehicleControl`` of the controller's output (the stand-in itself without CARLA)."""
     if carla is None:
@@ -229,16 +197,17 @@ class UniTeDCarlaAgent(AutonomousAgent):
         (first, _), (fix, _) = self._global_plan_world_coord[0], self._global_plan[0]
         self.lat_ref, self.lon_ref = geo_reference((first.location.x, first.location.y), fix["lat"], fix["lon"])
         points = [gps_to_location(g["lat"], g["lon"], self.lat_ref, self.lon_ref) for g, _ in self._global_plan]
-        self.route = RouteCommands(np.stack(points), [int(getattr(o, "value", o)) for _, o in self._global_plan])
+        self.route = RoutePlanner(np.stack(points), [int(getattr(o, "value", o)) for _, o in self._global_plan])
         self.planner.reset()
 
-    def ego_state(self, input_data: dict) -> tuple[np.ndarray, EgoState]:
-        """(x, y, yaw) of the vehicle origin in our axes, and the EgoState as the loader reads the collector's anno."""
+    def ego_state(self, input_data: dict) -> tuple[np.ndarray, EgoState, np.ndarray]:
+        """(x, y, yaw) of the vehicle origin in our axes, the EgoState as the loader reads the collector's anno, and
+        the route's target point (our axes)."""
         lat, lon = np.asarray(input_data["GPS"][1], np.float64)[:2]
         imu = np.asarray(input_data["IMU"][1], np.float64)
         compass, accel = (imu[-1], imu[:2]) if np.isfinite(imu[-1]) else (0.0, np.zeros(2))  # NaN in early ticks
         gnss = gps_to_location(lat, lon, self.lat_ref, self.lon_ref)
-        option = self.route.step(gnss)
+        target, option = self.route.step(gnss)
         if option not in ROAD_OPTION:
             raise ValueError(f"route RoadOption {option} is not one of CARLA's ({sorted(ROAD_OPTION)})")
         yaw = carla_yaw(math.degrees(compass) - 90.0)  # compass: 0 north (-y in CARLA), clockwise
@@ -250,12 +219,12 @@ class UniTeDCarlaAgent(AutonomousAgent):
             np.array([accel[0], -accel[1]], np.float32),
             ROAD_OPTION[option],
         )
-        return np.array([x, y, yaw]), ego
+        return np.array([x, y, yaw]), ego, np.array([target[0], -target[1]])
 
     def run_step(self, input_data: dict, timestamp: float):
         if self.route is None:
             self.start_route()
-        pose, ego = self.ego_state(input_data)
+        pose, ego, target = self.ego_state(input_data)
         if timestamp >= self.next_plan - 1e-6:
             images = np.stack([camera_image(np.asarray(input_data[name][1]), name) for name in CAMERAS])
             frame = sensor_frame(
@@ -268,7 +237,7 @@ class UniTeDCarlaAgent(AutonomousAgent):
             )
             self.follower.set_plan(self.planner.plan(frame), pose)
             self.next_plan, self.step = timestamp + FRAME_DT, self.step + 1
-        return vehicle_control(self.follower.control(pose, float(ego.velocity[0])))
+        return vehicle_control(self.follower.control(pose, float(ego.velocity[0]), target))
 
     def destroy(self) -> None:
         self.planner = None

@@ -62,14 +62,17 @@ def frame_batch(frame: Frame, image_hw: tuple[int, int], scene_start: bool) -> d
 
 
 class ModelPlanner:
-    """``plan(frame) -> Plan`` of a trained system (``united.load_checkpoint``); ``reset()`` starts a new stream.
+    """``plan(frame) -> Plan`` of a trained system (``united.load_checkpoint``); ``reset()`` starts a new stream and
+    re-seeds its diffusion noise with ``seed``, so that a stream (a route) plans the same whatever ran before it.
     ``diffusion_start``: ``UniTeD.predict``'s ``start``, "noisy" (the paper's inference) or "clean"."""
 
     name, needs_images = "UniTeD", True
 
-    def __init__(self, system: torch.nn.Module, cfg, device: str = "cpu", diffusion_start: str = "noisy") -> None:
+    def __init__(
+        self, system: torch.nn.Module, cfg, device: str = "cpu", diffusion_start: str = "noisy", seed: int = 0
+    ) -> None:
         self.net = system.net.to(device).eval()
-        self.diffusion_start = diffusion_start
+        self.diffusion_start, self.seed = diffusion_start, seed
         self.device = torch.device(device)
         self.image_hw = tuple(cfg.data.image_hw)
         self.cfg = cfg
@@ -89,12 +92,13 @@ class ModelPlanner:
 
     def reset(self) -> None:
         self.memory, self.start, self.outputs = None, True, None
+        self.generator = torch.Generator(self.device).manual_seed(self.seed)
 
     @torch.no_grad()
     def plan(self, frame: Frame) -> Plan:
         batch = frame_batch(frame, self.image_hw, self.start)
         batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        pred = self.net.predict(batch, memory=self.memory, start=self.diffusion_start)
+        pred = self.net.predict(batch, memory=self.memory, start=self.diffusion_start, generator=self.generator)
         self.memory, self.start = pred["memory"], False
         self.outputs = pred["plan"]  # every candidate and its score, for closed-loop diagnosis
         out = {k: v[0].double().cpu().numpy() for k, v in pred["plan"].items() if k in ("traj", "path", "speed")}

@@ -6,8 +6,9 @@ Both planning flavours use the same controller: the steering PID aims at a point
 ``aim_dist`` ahead (the trajectory's waypoints, or the decoupled flavour's path), the speed PID tracks a
 desired speed (the waypoints' mean speed, or the mean of the decoupled flavour's speed profile). The plan is
 made every 0.5 s and held in the world frame; between frames it is re-expressed in the current ego frame at
-the world's 10 Hz. Bench2DriveZoo's agents also steer towards the route's next GPS target point when that is
-better aligned; the synthetic world gives no sparse GPS route, so the controller follows the plan alone.
+the world's 10 Hz. As Bench2DriveZoo's agents, the steering aims at the route's next key point instead (the
+``target`` of ``united.closedloop.route_planner.RoutePlanner``) where that turns less than the plan, or where the
+plan's last segment points away from a target less than 10 m ahead.
 """
 
 from __future__ import annotations
@@ -52,8 +53,8 @@ class VehicleControl:
 
 
 class PIDController:
-    """team_code/pid_controller.py ``PIDController`` with its default constants, without the target-point
-    override (module docstring). Its brake is on or off, which the VAD agent's post-processing keeps."""
+    """team_code/pid_controller.py ``PIDController`` with its default constants, the route target's steering
+    override included (module docstring). Its brake is on or off, which the VAD agent's post-processing keeps."""
 
     def __init__(
         self,
@@ -64,10 +65,13 @@ class PIDController:
         brake_ratio: float = 1.1,
         clip_delta: float = 0.25,
         aim_dist: float = 4.0,
+        angle_thresh: float = 0.3,
+        dist_thresh: float = 10.0,
     ) -> None:
         self.turn_pid, self.speed_pid = PID(*turn), PID(*speed)
         self.max_throttle, self.brake_speed, self.brake_ratio = max_throttle, brake_speed, brake_ratio
         self.clip_delta, self.aim_dist = clip_delta, aim_dist
+        self.angle_thresh, self.dist_thresh = angle_thresh, dist_thresh
 
     def aim(self, points: np.ndarray) -> np.ndarray:
         """The point whose segment midpoint lies nearest ``aim_dist`` from the ego (the official selection)."""
@@ -76,12 +80,24 @@ class PIDController:
         norms = np.linalg.norm((points[1:] + points[:-1]) / 2, axis=1)
         return points[int(np.argmin(np.abs(norms - self.aim_dist)))]
 
-    def control(self, points: np.ndarray, desired_speed: float, speed: float) -> VehicleControl:
-        """``points`` (P, 2) of the plan in the current ego frame (x forward, y left)."""
-        aim = self.aim(np.asarray(points, np.float64))
-        # official angle in a right / forward frame: degrees(pi/2 - atan2(forward, right)) / 90, > 0 to the right;
+    def control(
+        self, points: np.ndarray, desired_speed: float, speed: float, target: np.ndarray | None = None
+    ) -> VehicleControl:
+        """``points`` (P, 2) of the plan and the route's ``target`` point (2,) in the current ego frame (x forward,
+        y left); without a target the steering follows the plan alone."""
+        points = np.asarray(points, np.float64)
+        aim = self.aim(points)
         # a plan that stays at the ego (a stop) has no direction: the official atan2(0, 0) would steer full right
-        angle = np.degrees(np.pi / 2 - np.arctan2(aim[0], -aim[1])) / 90 if np.hypot(*aim) > MIN_AIM else 0.0
+        angle = _angle(aim) if np.hypot(*aim) > MIN_AIM else 0.0
+        if target is not None:
+            # the official choice "removing outlier predictions": the target where it turns less, or where the
+            # plan's last segment points away from a near target
+            angle_last = _angle(points[-1] - points[-2]) if len(points) >= 2 else angle
+            angle_target = _angle(np.asarray(target, np.float64))
+            if abs(angle_target) < abs(angle) or (
+                abs(angle_target - angle_last) > self.angle_thresh and target[0] < self.dist_thresh
+            ):
+                angle = angle_target
         steer = float(np.clip(self.turn_pid.step(angle), -1.0, 1.0))
         brake = desired_speed < self.brake_speed or speed / desired_speed > self.brake_ratio
         delta = float(np.clip(desired_speed - speed, 0.0, self.clip_delta))
@@ -89,6 +105,12 @@ class PIDController:
         throttle = float(np.clip(self.speed_pid.step(delta), 0.0, self.max_throttle))
         throttle = 0.0 if brake else throttle
         return VehicleControl(throttle=throttle, steer=steer, brake=float(brake))
+
+
+def _angle(point: np.ndarray) -> float:
+    """The official steering angle of an ego-frame point (x forward, y left), computed in its right / forward
+    frame: degrees(pi/2 - atan2(forward, right)) / 90, > 0 to the right."""
+    return float(np.degrees(np.pi / 2 - np.arctan2(point[0], -point[1])) / 90)
 
 
 def waypoint_speed(waypoints: np.ndarray, dt: float = FRAME_DT) -> float:
@@ -155,12 +177,14 @@ class PlanFollower:
         self.points_world = to_world(plan.aim_points(), pose)
         self.speed_target = plan.desired_speed()
 
-    def control(self, pose: np.ndarray, speed: float) -> VehicleControl:
-        """The CARLA-style control at ``pose`` (world x, y, yaw) and ``speed`` (m/s)."""
+    def control(self, pose: np.ndarray, speed: float, target: np.ndarray | None = None) -> VehicleControl:
+        """The CARLA-style control at ``pose`` (world x, y, yaw) and ``speed`` (m/s), given the route's ``target``
+        point (world x, y) when there is one."""
         if self.points_world is None:
             raise RuntimeError("PlanFollower.control before any set_plan")
-        self.last = self.controller.control(to_local(self.points_world, pose), self.speed_target, speed)
+        local_target = None if target is None else to_local(np.asarray(target)[None], pose)[0]
+        self.last = self.controller.control(to_local(self.points_world, pose), self.speed_target, speed, local_target)
         return self.last
 
-    def command(self, pose: np.ndarray, speed: float) -> EgoControl:
-        return to_ego_control(self.control(pose, speed), speed)
+    def command(self, pose: np.ndarray, speed: float, target: np.ndarray | None = None) -> EgoControl:
+        return to_ego_control(self.control(pose, speed, target), speed)

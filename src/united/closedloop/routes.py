@@ -2,7 +2,9 @@
 
 A route starts where the generated scene starts (after the expert's warm-up that settles the traffic) and runs
 along the ego's corridor for at most ``length`` metres, stopping ``END_MARGIN`` before the corridor's dead end.
-Its geometry is sampled every metre, as the leaderboard interpolates a CARLA route (1 m hops)."""
+Its geometry is sampled every metre, as the leaderboard interpolates a CARLA route (1 m hops), each point with the
+RoadOption CARLA's GlobalRoutePlanner gives it: LANEFOLLOW on roads, and on a junction's connector STRAIGHT where its
+heading turns by less than 35 degrees (``_turn_decision``'s threshold), LEFT or RIGHT otherwise."""
 
 from __future__ import annotations
 
@@ -10,12 +12,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from united.closedloop.route_planner import LANEFOLLOW, LEFT, RIGHT, STRAIGHT, RoutePlanner, downsample_route
+from united.data.geometry import wrap_angle
 from united.data.synthetic import polyline as pl
 from united.data.synthetic.storage import make_splits, scene_name, scene_seeds
 from united.data.synthetic.world import EGO_REAR_TO_CENTRE, World, WorldConfig
 
 END_MARGIN = 25.0  # metres kept before the corridor's end: traffic beyond it has left the map
 WARMUP_S = 2.0  # as united.data.synthetic.world.simulate: the recorded scenes start after it
+TURN_THRESHOLD = np.radians(35.0)  # GlobalRoutePlanner._turn_decision: below it a junction crossing is STRAIGHT
 
 
 @dataclass(frozen=True)
@@ -44,10 +49,16 @@ class Route:
     yaw: np.ndarray  # (R,)
     accum: np.ndarray  # (R,) metres from the start
     speed_limit: np.ndarray  # (R,) m/s of the lane under each point
+    options: np.ndarray  # (R,) CARLA RoadOption of each point
 
     @property
     def length(self) -> float:
         return float(self.accum[-1])
+
+    def planner(self) -> RoutePlanner:
+        """The agent's route planner over the key points the leaderboard gives it (``downsample_route``)."""
+        ids = downsample_route(self.points, self.options.tolist())
+        return RoutePlanner(self.points[ids], self.options[ids].tolist())
 
     @property
     def forward(self) -> np.ndarray:
@@ -81,5 +92,15 @@ def build_route(spec: RouteSpec) -> tuple[World, Route]:
     net = world.network
     lane_start = np.cumsum([0.0] + [net.lanes[i].length for i in net.route])
     lane = np.clip(np.searchsorted(lane_start, s, side="right") - 1, 0, len(net.route) - 1)
-    limits = np.array([net.lanes[net.route[k]].speed_limit for k in lane])
-    return world, Route(pose[:, :2], pose[:, 2], s - start, limits)
+    lanes = [net.lanes[net.route[k]] for k in lane]
+    limits = np.array([lane.speed_limit for lane in lanes])
+    options = np.array([_road_option(lane) for lane in lanes])
+    return world, Route(pose[:, :2], pose[:, 2], s - start, limits, options)
+
+
+def _road_option(lane) -> int:
+    if not lane.connector:
+        return LANEFOLLOW
+    start, end = np.diff(lane.points[:2], axis=0)[0], np.diff(lane.points[-2:], axis=0)[0]
+    turn = float(wrap_angle(np.arctan2(end[1], end[0]) - np.arctan2(start[1], start[0])))
+    return STRAIGHT if abs(turn) < TURN_THRESHOLD else LEFT if turn > 0 else RIGHT

@@ -1,5 +1,6 @@
 """Driving routes: every 0.5 s the cameras are rendered from the current ego pose and the driver plans; the
-controller follows the plan at the world's 10 Hz; the route criteria run at every step. Results are written
+controller follows the plan at the world's 10 Hz, steering at the route's next key point where the official
+controller does; the route criteria run at every step. Results are written
 in the leaderboard's JSON layout (statistics_manager.py ``Results.to_json``) so that
 ``united.metrics.bench2drive`` scores them as it scores CARLA's."""
 
@@ -111,7 +112,12 @@ def drive_route(spec: RouteSpec, driver: Driver, settings: DriveSettings, frames
         if driver.needs_images or video
         else None
     )
-    truth, follower, start = SceneGroundTruth(world, [], spec.scene), PlanFollower(), world.time
+    truth, follower, route_planner, start = (
+        SceneGroundTruth(world, [], spec.scene),
+        PlanFollower(),
+        route.planner(),
+        world.time,
+    )
     driver.reset()
     step, plan, plan_pose, log = 0, None, world.ego_pose, None
     while not monitor.done:
@@ -132,7 +138,11 @@ def drive_route(spec: RouteSpec, driver: Driver, settings: DriveSettings, frames
                 frames.append(log)
             if video:
                 video.add(images, world, plan, plan_pose, monitor.events, monitor.completion.value)
-        world.step(None if plan is None else follower.command(world.ego_pose, world.ego_v))
+        if plan is not None:
+            target, _ = route_planner.step(world.ego_box()[:2])  # the box centre: where the route points lie
+            world.step(follower.command(world.ego_pose, world.ego_v, target))
+        else:
+            world.step()
         if expert is not None:
             expert.step()
         if log is not None and plan is not None:
