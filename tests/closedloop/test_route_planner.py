@@ -80,3 +80,18 @@ def test_controller_steers_at_the_target_where_it_turns_less_than_the_plan():
     near = np.array([5.0, -8.0])
     steer = PIDController().control(veering, 5.0, 5.0, target=near).steer
     assert steer > 0.3  # steers right, towards the target
+
+
+def test_a_stop_plan_takes_a_near_target_as_the_official_controller():
+    """A plan that stays at the ego has a zero last segment, whose official angle is atan2(0, 0) -> 1 (right): a
+    near target (within 10 m ahead) is steered at unless its angle lies within angle_thresh of that 1."""
+    stop = np.zeros((8, 2))
+    assert PIDController().control(stop, 0.0, 1.0).steer == 0.0
+    left = np.array([5.0, 5.0])  # 45 degrees left, 5 m ahead
+    assert PIDController().control(stop, 0.0, 1.0, target=left).steer == pytest.approx(
+        PIDController().control(np.tile(left, (8, 1)), 0.0, 1.0).steer
+    )
+    hard_right = np.array([0.5, -5.0])  # angle 0.94, within 0.3 of the zero segment's 1 (-1 with a signed zero)
+    assert PIDController().control(stop, 0.0, 1.0, target=hard_right).steer == 0.0
+    far = np.array([15.0, 15.0])
+    assert PIDController().control(stop, 0.0, 1.0, target=far).steer == 0.0

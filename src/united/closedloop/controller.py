@@ -109,8 +109,9 @@ class PIDController:
 
 def _angle(point: np.ndarray) -> float:
     """The official steering angle of an ego-frame point (x forward, y left), computed in its right / forward
-    frame: degrees(pi/2 - atan2(forward, right)) / 90, > 0 to the right."""
-    return float(np.degrees(np.pi / 2 - np.arctan2(point[0], -point[1])) / 90)
+    frame: degrees(pi/2 - atan2(forward, right)) / 90, > 0 to the right. ``0.0 - y`` keeps the official +0.0 where y
+    is 0: a zero segment (a stop) then has the official angle 1, not -1."""
+    return float(np.degrees(np.pi / 2 - np.arctan2(point[0], 0.0 - point[1])) / 90)
 
 
 def waypoint_speed(waypoints: np.ndarray, dt: float = FRAME_DT) -> float:
