@@ -2,10 +2,11 @@
 constant velocity, stationary and (given a path) a checkpoint, with Bench2Drive's DS / SR, route completion,
 infraction penalty, infraction counts and the wall time per route. ``--ablations`` adds a column of the checkpoint per
 diagnosis of what it is fed (``DriveSettings``): ego status zeroed / without acceleration / the logged expert's,
-or the memory reset at every frame.
+the memory reset at every frame, or the controller steering along the plan alone (no route target).
 
     .venv/bin/python benchmarks/bench_closed_loop.py [CKPT] [--routes 12] [--length 200] [--split val] [--workers 2]
-        [--ablations zero,no_acceleration,expert,reset_memory] [--baselines expert,constant_velocity,stationary]
+        [--ablations zero,no_acceleration,expert,reset_memory,no_route_target]
+        [--baselines expert,constant_velocity,stationary]
 
 The baselines do not depend on the checkpoint: ``--baselines ""`` drives the checkpoint alone when its columns were
 printed by an earlier run on the same routes.
@@ -35,7 +36,11 @@ SHOWN = (
     "infractions/route_timeout",
 )
 BASELINES = ("expert", "constant_velocity", "stationary")
-ABLATIONS = {**{mode: {"ego_status": mode} for mode in EGO_STATUS[1:]}, "reset_memory": {"reset_memory": True}}
+ABLATIONS = {
+    **{mode: {"ego_status": mode} for mode in EGO_STATUS[1:]},
+    "reset_memory": {"reset_memory": True},
+    "no_route_target": {"route_target": False},
+}
 
 
 def main() -> None:

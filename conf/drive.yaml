@@ -32,3 +32,5 @@ device: cpu
 # measured | zero | no_acceleration | expert (the logged expert's at the same time); reset_memory: every frame anew
 ego_status: measured
 reset_memory: false
+# steer towards the route's next key point where the plan turns more (Bench2DriveZoo); false: the plan alone
+route_target: true

@@ -44,6 +44,7 @@ def drive(cfg: DictConfig) -> dict[str, float]:
         str(out_dir / "videos") if cfg.video_routes != 0 else None,
         ego_status=str(cfg.ego_status),
         reset_memory=bool(cfg.reset_memory),
+        route_target=bool(cfg.route_target),
     )
     records = drive_routes(
         specs,

@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from united.closedloop import runner
+from united.closedloop.agents import build_driver
 from united.closedloop.controller import PIDController
 from united.closedloop.route_planner import (
     CHANGELANELEFT,
@@ -95,3 +97,27 @@ def test_a_stop_plan_takes_a_near_target_as_the_official_controller():
     assert PIDController().control(stop, 0.0, 1.0, target=hard_right).steer == 0.0
     far = np.array([15.0, 15.0])
     assert PIDController().control(stop, 0.0, 1.0, target=far).steer == 0.0
+
+
+def test_drive_route_hands_the_controller_the_route_target_unless_switched_off(monkeypatch):
+    """The runner steps the route planner from the ego's box centre and passes its key point to the controller;
+    ``DriveSettings(route_target=False)`` (the ``no_route_target`` diagnosis) drives on the plan alone."""
+    seen = []
+    command = runner.PlanFollower.command
+
+    def spy(self, pose, speed, target=None):
+        seen.append(target)
+        return command(self, pose, speed, target)
+
+    monkeypatch.setattr(runner.PlanFollower, "command", spy)
+    spec = synthetic_routes(120, 0, "val", 1, 30.0)[0]
+    route = build_route(spec)[1]
+    key_points = route.points[downsample_route(route.points, route.options.tolist())]
+    for on in (True, False):
+        seen.clear()
+        runner.drive_route(spec, build_driver("constant_velocity"), runner.DriveSettings(route_target=on))
+        assert len(seen) > 20
+        if on:
+            assert all(any(np.array_equal(t, p) for p in key_points) for t in seen)
+        else:
+            assert all(t is None for t in seen)

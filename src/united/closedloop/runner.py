@@ -43,7 +43,8 @@ class DriveSettings:
     """``ego_status`` and ``reset_memory`` are diagnoses of what the driver is fed: the ego's measured velocity
     and acceleration (the default), zeros, the velocity alone, or the velocity and acceleration the logged expert
     has at the same time of the same scene (a twin world the expert drives); the memory carried from frame to
-    frame (the default) or reset at every frame."""
+    frame (the default) or reset at every frame. ``route_target``: the controller's steering override towards the
+    route's next key point, as Bench2DriveZoo's (the default), or the plan alone."""
 
     rig: str = "nuscenes6"
     image_size: tuple[int, int] = (64, 128)  # rendered camera images (H, W)
@@ -51,6 +52,7 @@ class DriveSettings:
     video_dir: str | None = None
     ego_status: str = "measured"
     reset_memory: bool = False
+    route_target: bool = True
 
     def __post_init__(self) -> None:
         if self.ego_status not in EGO_STATUS:
@@ -139,7 +141,8 @@ def drive_route(spec: RouteSpec, driver: Driver, settings: DriveSettings, frames
             if video:
                 video.add(images, world, plan, plan_pose, monitor.events, monitor.completion.value)
         if plan is not None:
-            target, _ = route_planner.step(world.ego_box()[:2])  # the box centre: where the route points lie
+            # the box centre: where the route points lie
+            target = route_planner.step(world.ego_box()[:2])[0] if settings.route_target else None
             world.step(follower.command(world.ego_pose, world.ego_v, target))
         else:
             world.step()
