@@ -102,8 +102,8 @@ def test_model_agent_scores_and_plans_as_the_systems_validation_loop(make_cfg):
     loop = {k.removeprefix("val/"): v for k, v in to_float_dict(system.trainer.callback_metrics).items()}
     loop_plans = {token: np.asarray(plan) for token, plan in system.submission.items()}
 
-    seed_from(system.seed, "val", 0)  # the noise the validation loop drew
-    agent = Recorder(ModelPlanner(system, cfg))
+    seed_from(system.seed, "val", 0)  # the noise the validation loop drew, from the global generator
+    agent = Recorder(ModelPlanner(system, cfg, seed=None))
     scores = evaluate_planner(agent, datamodule.val_set, version=cfg.model.pdm_version)
     assert agent.plans.keys() == loop_plans.keys() and len(loop_plans) == len(datamodule.val_set)
     for token, plan in loop_plans.items():

@@ -63,13 +63,14 @@ def frame_batch(frame: Frame, image_hw: tuple[int, int], scene_start: bool) -> d
 
 class ModelPlanner:
     """``plan(frame) -> Plan`` of a trained system (``united.load_checkpoint``); ``reset()`` starts a new stream and
-    re-seeds its diffusion noise with ``seed``, so that a stream (a route) plans the same whatever ran before it.
+    re-seeds its diffusion noise with ``seed``, so that a stream (a route) plans the same whatever ran before it
+    (``seed=None``: the noise comes from torch's global generator, as in a Lightning evaluation pass).
     ``diffusion_start``: ``UniTeD.predict``'s ``start``, "noisy" (the paper's inference) or "clean"."""
 
     name, needs_images = "UniTeD", True
 
     def __init__(
-        self, system: torch.nn.Module, cfg, device: str = "cpu", diffusion_start: str = "noisy", seed: int = 0
+        self, system: torch.nn.Module, cfg, device: str = "cpu", diffusion_start: str = "noisy", seed: int | None = 0
     ) -> None:
         self.net = system.net.to(device).eval()
         self.diffusion_start, self.seed = diffusion_start, seed
@@ -92,7 +93,7 @@ class ModelPlanner:
 
     def reset(self) -> None:
         self.memory, self.start, self.outputs = None, True, None
-        self.generator = torch.Generator(self.device).manual_seed(self.seed)
+        self.generator = None if self.seed is None else torch.Generator(self.device).manual_seed(self.seed)
 
     @torch.no_grad()
     def plan(self, frame: Frame) -> Plan:
