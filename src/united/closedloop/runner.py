@@ -1,8 +1,7 @@
 """Driving routes: every 0.5 s the cameras are rendered from the current ego pose and the driver plans; the
 controller follows the plan at the world's 10 Hz, steering at the route's next key point where the official
-controller does; the route criteria run at every step. Results are written
-in the leaderboard's JSON layout (statistics_manager.py ``Results.to_json``) so that
-``united.metrics.bench2drive`` scores them as it scores CARLA's."""
+controller does; the route criteria run at every step. Results are written in the leaderboard's JSON layout
+(statistics_manager.py ``Results.to_json``) so that ``united.metrics.bench2drive`` scores them as it scores CARLA's."""
 
 from __future__ import annotations
 
