@@ -1,0 +1,7 @@
+- paradigm=unitd
+- seed=0
+- +experiment=synthetic_study
+- ablation=table4
+- baselines=[]
+- model.net.loss_weights={plan/cls:2.0}
+- data.image_hw=[128,256]
